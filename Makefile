@@ -20,7 +20,7 @@ test: $(STAMP)
 
 # The socketcan tests on a real kernel vcan0: directly, or inside a VM where the kernel has no CAN.
 test-vcan: $(STAMP)
-	$(PY) -m tools.vcan_vm
+	$(PY) -m devtools.vcan_vm
 
 bench: $(STAMP)
 	$(PY) -m bench

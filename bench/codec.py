@@ -21,9 +21,9 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
-from protocol import codec, e2e
-from protocol.codec import ArmCommand, Controller, DriveMode, NodeId, TargetState
-from protocol.database import load_database
+from dualarm_hil.protocol import codec, e2e
+from dualarm_hil.protocol.codec import ArmCommand, Controller, DriveMode, NodeId, TargetState
+from dualarm_hil.protocol.database import load_database
 
 RESULTS_PATH = Path(__file__).with_name("results-codec.json")
 GOAL_RATIO = 5.0

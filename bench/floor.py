@@ -141,7 +141,7 @@ def interleaved_us(functions: dict[str, tuple[Callable[[], object], int]],
 
 def plant_period() -> dict[str, Any]:
     """Floor (b): one period (4 sub-steps) of the scenario's 8-joint plant."""
-    from host.plant import DualArmPlant, PlantConfig
+    from dualarm_hil.host.plant import DualArmPlant, PlantConfig
 
     plant = DualArmPlant(PlantConfig(substeps=SUBSTEPS, uncertainty_factor=1.06,
                                      payload_kg=(4.0, 4.0)))
@@ -165,8 +165,8 @@ def plant_period() -> dict[str, Any]:
 def law_inputs(ticks: int, n_joints: int = 8, period_s: float = 1e-3
                ) -> list[tuple[Any, Any, Any, Any]]:
     """(counts, q_r, q̇_r, q̈_r) of trajectory C for ``ticks`` periods (first n joints)."""
-    from host.resolver import joint_rad_to_counts
-    from host.trajectories import make_trajectory
+    from dualarm_hil.host.resolver import joint_rad_to_counts
+    from dualarm_hil.host.trajectories import make_trajectory
 
     trajectory = make_trajectory("C")
     inputs = []
@@ -180,7 +180,7 @@ def law_inputs(ticks: int, n_joints: int = 8, period_s: float = 1e-3
 
 def law_tick(kind: str = "adaptive", n_joints: int = 8) -> dict[str, Any]:
     """Floor (c): one ``Controller.step`` of ``kind`` for ``n_joints``."""
-    from dsp_target.controller import make_controller
+    from dualarm_hil.dsp_target.controller import make_controller
 
     controller = make_controller(kind, n_joints=n_joints, period_s=1e-3)
     inputs = law_inputs(LAW_TICKS, n_joints)
@@ -200,8 +200,8 @@ def law_tick(kind: str = "adaptive", n_joints: int = 8) -> dict[str, Any]:
 
 def codec_period() -> dict[str, Any]:
     """Floor (d): encode + decode of one period's six frames with :mod:`protocol.codec`."""
-    from protocol import codec
-    from protocol.codec import DriveMode, TargetState
+    from dualarm_hil.protocol import codec
+    from dualarm_hil.protocol.codec import DriveMode, TargetState
 
     counts = [809600, -40480, 161920, 0, 8096, -8096, 1, -1]
     q = [0.1, -0.2, 0.3, -0.4, 0.5, -0.6, 0.7, -0.8]

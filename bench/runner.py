@@ -84,7 +84,7 @@ class TickTimer:
         self.target_hwm_kib: int | None = None
 
     def install(self) -> None:
-        from host.hostloop import Host
+        from dualarm_hil.host.hostloop import Host
 
         original = Host.run_tick
         timer = self
@@ -141,14 +141,14 @@ class TickTimer:
 _LAUNCHER = """import sys
 sys.path.insert(0, {path!r})
 {scheduling}
-from tools.cli import main
+from dualarm_hil.tools.cli import main
 main()
 """
 
 #: Gives the target's TargetConfig other scheduling defaults (``dualarm-hil target`` has no
 #: option for them yet): the measured effect of a proposal.
 _SCHEDULING = """import dataclasses
-import dsp_target.target as _target
+import dualarm_hil.dsp_target.target as _target
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,7 +166,7 @@ def _wrap_target(profile_path: Path | None, target_path: str | None, workdir: Pa
     """Prefix the target's command line with cProfile and/or run it through a launcher:
     from ``target_path`` (a copy of the sources first on sys.path: an A/B of target
     versions) and/or with ``scheduling`` ({"priority": 1..99, "cpus": [...]})."""
-    import host.target_proc as target_proc
+    import dualarm_hil.host.target_proc as target_proc
 
     command = target_proc.target_command
 
@@ -174,7 +174,7 @@ def _wrap_target(profile_path: Path | None, target_path: str | None, workdir: Pa
         line = command(options)
         head, rest = [line[0]], line[1:]
         if target_path or scheduling:
-            if rest[:2] != ["-m", "tools.cli"]:
+            if rest[:2] != ["-m", "dualarm_hil"]:
                 raise RuntimeError(f"unexpected target command line {line}")
             launcher = workdir / "target_launcher.py"
             extra = _SCHEDULING.format(priority=int(scheduling.get("priority", 0)),
@@ -192,8 +192,8 @@ def _wrap_target(profile_path: Path | None, target_path: str | None, workdir: Pa
 
 def run(spec: dict[str, Any]) -> dict[str, Any]:
     """Execute the run of ``spec``; the figures (see the module docstring)."""
-    from host.run import execute_run
-    from host.run_commands import build_config
+    from dualarm_hil.host.run import execute_run
+    from dualarm_hil.host.run_commands import build_config
 
     config = build_config(spec.get("scenario", "paper-joint-4kg"), spec.get("overrides", {}))
     timer = TickTimer(config.ticks)
@@ -208,7 +208,7 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
                      spec.get("target_path"), Path(spec["result"]).parent,
                      spec.get("target_scheduling"))
     if spec.get("realtime_priority") or spec.get("host_cpus"):  # the target inherits them
-        from dsp_target.target import apply_scheduling
+        from dualarm_hil.dsp_target.target import apply_scheduling
 
         for note in apply_scheduling(int(spec.get("realtime_priority", 0)),
                                      tuple(spec.get("host_cpus", ()))):

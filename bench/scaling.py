@@ -39,7 +39,7 @@ PLANT_PERIODS = 200
 
 def cut_urdf(text: str, n_joints: int) -> str:
     """The robot's URDF with only joints j1..jn (and the links and payloads they carry)."""
-    from host.urdf import joint_name
+    from dualarm_hil.host.urdf import joint_name
 
     root = ET.fromstring(text)
     keep_joints = {joint_name(j) for j in range(n_joints)}
@@ -66,10 +66,10 @@ class CutPlant:
     """The per-sub-step algorithm of DualArmPlant on an n-joint cut of the robot."""
 
     def __init__(self, n_joints: int, workdir: Path) -> None:
-        from host.plant import reflected_inertia_kgm2
-        from host.quiet_pybullet import pybullet as p
-        from host.urdf import urdf_text
-        from protocol.parameters import GRAVITY_M_S2, neutral_pose_rad
+        from dualarm_hil.host.plant import reflected_inertia_kgm2
+        from dualarm_hil.host.quiet_pybullet import pybullet as p
+        from dualarm_hil.host.urdf import urdf_text
+        from dualarm_hil.protocol.parameters import GRAVITY_M_S2, neutral_pose_rad
 
         self.p = p
         self.n = n_joints
@@ -120,7 +120,7 @@ class CutPlant:
 
 def joints(workdir: Path) -> list[dict[str, Any]]:
     """Plant period and law tick per joint count (repetitions interleaved over n)."""
-    from dsp_target.controller import make_controller
+    from dualarm_hil.dsp_target.controller import make_controller
 
     workdir.mkdir(parents=True, exist_ok=True)
     plants = {n: CutPlant(n, workdir) for n in JOINT_COUNTS}

@@ -32,7 +32,7 @@ from typing import Any
 
 import can
 
-from protocol.uvcan import WIRE_HEADER, UserspaceVcanBus
+from dualarm_hil.protocol.uvcan import WIRE_HEADER, UserspaceVcanBus
 
 BLOCK_ROUND_TRIPS = 100
 BLOCKS_PER_REPETITION = 20  # 2000 round trips per variant and repetition

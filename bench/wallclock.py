@@ -37,7 +37,7 @@ from bench.report import (
     telemetry_columns,
 )
 from bench.runner import launch
-from protocol import codec
+from dualarm_hil.protocol import codec
 
 #: (rate Hz, duration s, bus data bit rate) of the runs.
 RATES = ((1000, 60.0, 5_000_000), (2000, 30.0, 10_000_000))

@@ -37,8 +37,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from dsp_target.gains import ControllerError, GainSet
-from protocol.parameters import JOINTS_PER_ARM
+from dualarm_hil.dsp_target.gains import ControllerError, GainSet
+from dualarm_hil.protocol.parameters import JOINTS_PER_ARM
 
 F32 = np.float32
 FloatArray = npt.NDArray[np.float32]

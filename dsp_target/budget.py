@@ -65,9 +65,9 @@ from typing import Any, TypeVar
 import numpy as np
 from cantools.database.can import Message, Signal
 
-from dsp_target.gains import GainSet
-from protocol.database import message as dbc_message
-from protocol.parameters import (
+from dualarm_hil.dsp_target.gains import GainSet
+from dualarm_hil.protocol.database import message as dbc_message
+from dualarm_hil.protocol.parameters import (
     DRIVE_BUS_VOLTAGE_V,
     DSP_CYCLE_S,
     JOINTS_PER_ARM,

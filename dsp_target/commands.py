@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 import can
 import click
 
-from dsp_target.budget import (
+from dualarm_hil.dsp_target.budget import (
     C80_COSTS,
     DRIVE_MODES,
     BudgetError,
@@ -19,10 +19,10 @@ from dsp_target.budget import (
     DspClock,
     cycles_per_tick,
 )
-from protocol.parameters import DSP_CYCLE_S, SAMPLING_PERIOD_S
+from dualarm_hil.protocol.parameters import DSP_CYCLE_S, SAMPLING_PERIOD_S
 
 if TYPE_CHECKING:
-    from dsp_target.controller import Controller
+    from dualarm_hil.dsp_target.controller import Controller
 
 #: (label, kind, structure) of the budget table's controllers.
 BUDGET_CONTROLLERS = (
@@ -173,10 +173,10 @@ def target(
     realtime_priority: int, cpus: str,
 ) -> None:
     """Run the DSP target: block on the bus, answer each SYNC with COMMAND and STATUS."""
-    from dsp_target.controller import make_controller
-    from dsp_target.gains import ControllerError
-    from dsp_target.target import Target, TargetConfig, TargetConfigError
-    from protocol.bus import BusError, BusSpec, open_bus
+    from dualarm_hil.dsp_target.controller import make_controller
+    from dualarm_hil.dsp_target.gains import ControllerError
+    from dualarm_hil.dsp_target.target import Target, TargetConfig, TargetConfigError
+    from dualarm_hil.protocol.bus import BusError, BusSpec, open_bus
 
     _positive("--clock-ns", clock_ns)
     try:

@@ -22,11 +22,11 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from dsp_target.adaptive import STRUCTURES, AdaptiveLaw
-from dsp_target.gains import ControllerError, GainSet, load_gains
-from dsp_target.output import OutputStage, normalize_drive_mode
-from dsp_target.pid import PidLaw
-from dsp_target.velocity import VelocityEstimator
+from dualarm_hil.dsp_target.adaptive import STRUCTURES, AdaptiveLaw
+from dualarm_hil.dsp_target.gains import ControllerError, GainSet, load_gains
+from dualarm_hil.dsp_target.output import OutputStage, normalize_drive_mode
+from dualarm_hil.dsp_target.pid import PidLaw
+from dualarm_hil.dsp_target.velocity import VelocityEstimator
 
 F32 = np.float32
 FloatArray = npt.NDArray[np.float32]

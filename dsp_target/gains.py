@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from protocol.named_files import list_names, resolve_named_toml
-from protocol.parameters import (
+from dualarm_hil.protocol.named_files import list_names, resolve_named_toml
+from dualarm_hil.protocol.parameters import (
     JOINTS_PER_ARM,
     N_JOINTS,
     PAPER_GAINS,

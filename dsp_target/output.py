@@ -25,7 +25,12 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from protocol.parameters import DRIVE_BUS_VOLTAGE_V, drive_current_limit_a, motor, reduction
+from dualarm_hil.protocol.parameters import (
+    DRIVE_BUS_VOLTAGE_V,
+    drive_current_limit_a,
+    motor,
+    reduction,
+)
 
 F32 = np.float32
 FloatArray = npt.NDArray[np.float32]

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from dsp_target.gains import ControllerError, GainSet
+from dualarm_hil.dsp_target.gains import ControllerError, GainSet
 
 F32 = np.float32
 FloatArray = npt.NDArray[np.float32]

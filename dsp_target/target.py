@@ -65,10 +65,10 @@ import can
 import numpy as np
 import numpy.typing as npt
 
-from dsp_target.budget import C80_COSTS, DEFAULT_CLOCK, CostTable, DspClock, TickMeter
-from dsp_target.controller import Controller
-from protocol import codec
-from protocol.codec import (
+from dualarm_hil.dsp_target.budget import C80_COSTS, DEFAULT_CLOCK, CostTable, DspClock, TickMeter
+from dualarm_hil.dsp_target.controller import Controller
+from dualarm_hil.protocol import codec
+from dualarm_hil.protocol.codec import (
     ArmCommand,
     ArmFrame,
     DriveMode,
@@ -78,16 +78,16 @@ from protocol.codec import (
     SyncFrame,
     TargetState,
 )
-from protocol.database import load_database
-from protocol.e2e import SequenceGuards
-from protocol.errors import (
+from dualarm_hil.protocol.database import load_database
+from dualarm_hil.protocol.e2e import SequenceGuards
+from dualarm_hil.protocol.errors import (
     MissingError,
     ProtocolError,
     RangeError,
     RejectCounters,
     StaleError,
 )
-from protocol.parameters import JOINTS_PER_ARM, N_JOINTS, SAMPLING_PERIOD_S
+from dualarm_hil.protocol.parameters import JOINTS_PER_ARM, N_JOINTS, SAMPLING_PERIOD_S
 
 F32 = np.float32
 TICK_MASK = 0xFFFFFFFF

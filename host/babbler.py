@@ -14,7 +14,7 @@ import time
 
 import can
 
-from protocol.bus import open_bus
+from dualarm_hil.protocol.bus import open_bus
 
 
 def babble(bus: can.BusABC, rate_hz: float, can_id: int, length: int,

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:
-    from host.faults import Fault
-    from host.linktiming import LinkTiming
+    from dualarm_hil.host.faults import Fault
+    from dualarm_hil.host.linktiming import LinkTiming
 
 #: How long the virtual clock waits for a reply before calling it missing (wall s).
 VIRTUAL_REPLY_TIMEOUT_S = 1.0

@@ -17,8 +17,8 @@ from typing import Any
 import click
 import numpy as np
 
-from host.urdf import ARM_NAMES, JOINT_AXES_XYZ, joint_name, link_inertia, urdf_text
-from protocol.parameters import (
+from dualarm_hil.host.urdf import ARM_NAMES, JOINT_AXES_XYZ, joint_name, link_inertia, urdf_text
+from dualarm_hil.protocol.parameters import (
     GRAVITY_M_S2,
     INERTIA_UNCERTAINTY,
     JOINTS_PER_ARM,
@@ -101,7 +101,7 @@ def urdf(uncertainty_factor: float, payload_kg: tuple[float, float]) -> None:
 
 
 def _diagonal_kgm2(uncertainty_factor: float, payload_kg: tuple[float, float]) -> np.ndarray:
-    from host.plant import RobotModel  # late: see DEFAULT_UNCERTAINTY
+    from dualarm_hil.host.plant import RobotModel  # late: see DEFAULT_UNCERTAINTY
 
     with RobotModel(uncertainty_factor, payload_kg, gravity=False) as model:
         return np.diag(model.mass_matrix(neutral_pose_rad()))

@@ -17,8 +17,8 @@ from typing import Any
 
 import tomli_w
 
-from protocol.named_files import list_names, resolve_named_toml
-from protocol.parameters import INERTIA_UNCERTAINTY, SAMPLING_PERIOD_S
+from dualarm_hil.protocol.named_files import list_names, resolve_named_toml
+from dualarm_hil.protocol.parameters import INERTIA_UNCERTAINTY, SAMPLING_PERIOD_S
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -114,7 +114,7 @@ class RunConfig:
         _range("rearm_interval_periods", self.rearm_interval_periods, 1, 100_000)
         _range("realtime_priority", self.realtime_priority, 0, 99)
         _range("start_timeout_s", self.start_timeout_s, 0.1, 3600.0)
-        from host.faults import FaultSpecError, parse_fault
+        from dualarm_hil.host.faults import FaultSpecError, parse_fault
 
         for spec in self.faults:
             try:

@@ -28,7 +28,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.parameters import (
+from dualarm_hil.protocol.parameters import (
     DRIVE_BUS_VOLTAGE_V,
     DRIVE_PWM_BITS,
     N_JOINTS,

@@ -37,18 +37,18 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
-from host.actuation import Brakes, CommandSchedule, PendingCommand, is_late
-from host.buslog import BusLog
-from host.clocks import Clock
-from host.drives import REDUCTION, Drive
-from host.faults import Action, FaultInjector
-from host.linktiming import LinkTiming
-from host.rundir import ErrorStats
-from host.telemetry import TelemetryWriter
-from host.trajectories import Reference, Trajectory, smoothstep
-from host.watchdog import Watchdog
-from protocol import codec
-from protocol.codec import (
+from dualarm_hil.host.actuation import Brakes, CommandSchedule, PendingCommand, is_late
+from dualarm_hil.host.buslog import BusLog
+from dualarm_hil.host.clocks import Clock
+from dualarm_hil.host.drives import REDUCTION, Drive
+from dualarm_hil.host.faults import Action, FaultInjector
+from dualarm_hil.host.linktiming import LinkTiming
+from dualarm_hil.host.rundir import ErrorStats
+from dualarm_hil.host.telemetry import TelemetryWriter
+from dualarm_hil.host.trajectories import Reference, Trajectory, smoothstep
+from dualarm_hil.host.watchdog import Watchdog
+from dualarm_hil.protocol import codec
+from dualarm_hil.protocol.codec import (
     ArmCommand,
     CommandFrame,
     Controller,
@@ -57,12 +57,12 @@ from protocol.codec import (
     StatusFrame,
     TargetState,
 )
-from protocol.e2e import SequenceGuards
-from protocol.errors import ProtocolError, RejectCounters
-from protocol.parameters import DSP_CYCLE_S, N_JOINTS
+from dualarm_hil.protocol.e2e import SequenceGuards
+from dualarm_hil.protocol.errors import ProtocolError, RejectCounters
+from dualarm_hil.protocol.parameters import DSP_CYCLE_S, N_JOINTS
 
 if TYPE_CHECKING:
-    from host.plant import DualArmPlant
+    from dualarm_hil.host.plant import DualArmPlant
 
 Vector = NDArray[np.float64]
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.parameters import ARM_GEOMETRY, TABLE_1_ARM
+from dualarm_hil.protocol.parameters import ARM_GEOMETRY, TABLE_1_ARM
 
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]

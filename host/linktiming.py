@@ -14,15 +14,21 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from host.config import ConfigError
-from protocol import codec
-from protocol.bus import BusSpec
-from protocol.database import load_database
-from protocol.errors import ConfigError as ProtocolConfigError
-from protocol.timing import INTERMISSION_BITS, BusConfig, Transmission, arbitrate, check_feasible
+from dualarm_hil.host.config import ConfigError
+from dualarm_hil.protocol import codec
+from dualarm_hil.protocol.bus import BusSpec
+from dualarm_hil.protocol.database import load_database
+from dualarm_hil.protocol.errors import ConfigError as ProtocolConfigError
+from dualarm_hil.protocol.timing import (
+    INTERMISSION_BITS,
+    BusConfig,
+    Transmission,
+    arbitrate,
+    check_feasible,
+)
 
 if TYPE_CHECKING:
-    from host.faults import Fault
+    from dualarm_hil.host.faults import Fault
 
 #: Default babble frame: ID 0x001 (above every frame of ours), 64 bytes.
 BABBLE_ID = 0x001

@@ -50,14 +50,14 @@ from types import TracebackType
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from host.quiet_pybullet import pybullet as p
-from host.urdf import (
+from dualarm_hil.host.quiet_pybullet import pybullet as p
+from dualarm_hil.host.urdf import (
     RobotModelError,
     joint_name,
     payload_link_name,
     urdf_text,
 )
-from protocol.parameters import (
+from dualarm_hil.protocol.parameters import (
     GRAVITY_M_S2,
     INERTIA_UNCERTAINTY,
     N_JOINTS,

@@ -19,7 +19,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from host.telemetry import Telemetry
+from dualarm_hil.host.telemetry import Telemetry
 
 RAD_TO_DEG = 180.0 / np.pi
 

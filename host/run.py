@@ -20,18 +20,18 @@ from typing import Any
 import click
 import numpy as np
 
-from host.buslog import BusLog
-from host.clocks import Clock, VirtualClock, WallClock
-from host.config import ConfigError, RunConfig
-from host.faults import FaultInjector, parse_faults
-from host.hostloop import Host, Recovery, TargetNotResponding
-from host.linktiming import LinkTiming, link_timing
-from host.rundir import new_run_dir, write_summary
-from host.target_proc import Babbler, ManagedTarget
-from host.telemetry import TelemetryWriter
-from protocol.bus import BusSpec, open_bus
-from protocol.codec import Controller, DriveMode
-from protocol.parameters import DSP_CYCLE_S, N_JOINTS
+from dualarm_hil.host.buslog import BusLog
+from dualarm_hil.host.clocks import Clock, VirtualClock, WallClock
+from dualarm_hil.host.config import ConfigError, RunConfig
+from dualarm_hil.host.faults import FaultInjector, parse_faults
+from dualarm_hil.host.hostloop import Host, Recovery, TargetNotResponding
+from dualarm_hil.host.linktiming import LinkTiming, link_timing
+from dualarm_hil.host.rundir import new_run_dir, write_summary
+from dualarm_hil.host.target_proc import Babbler, ManagedTarget
+from dualarm_hil.host.telemetry import TelemetryWriter
+from dualarm_hil.protocol.bus import BusSpec, open_bus
+from dualarm_hil.protocol.codec import Controller, DriveMode
+from dualarm_hil.protocol.parameters import DSP_CYCLE_S, N_JOINTS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_TARGET = 0, 1, 2, 3
 
@@ -103,10 +103,10 @@ def target_options(config: RunConfig, spec: BusSpec) -> list[str]:
 def build_host(config: RunConfig, bus: Any, timing: LinkTiming, run_dir: Path,
                target: ManagedTarget | None, channel: str, babbler: Babbler | None) -> Host:
     """Plant, drive, resolvers, trajectory, faults and logs of the host, from the configuration."""
-    from host.drives import make_drive
-    from host.plant import DualArmPlant, PlantConfig
-    from host.resolver import Resolvers
-    from host.trajectories import make_trajectory
+    from dualarm_hil.host.drives import make_drive
+    from dualarm_hil.host.plant import DualArmPlant, PlantConfig
+    from dualarm_hil.host.resolver import Resolvers
+    from dualarm_hil.host.trajectories import make_trajectory
 
     plant = DualArmPlant(PlantConfig(
         period_s=config.period_s, substeps=config.substeps,
@@ -256,7 +256,7 @@ def execute_run(config: RunConfig, out: Path | None = None, progress: bool = Tru
         summary["exit_code"] = exit_code
         write_summary(run_dir, summary)
         if plot and host is not None and host.tick > 0:
-            from host.plots import plot_run
+            from dualarm_hil.host.plots import plot_run
             plot_run(run_dir, f"{config.scenario} ({config.controller})")
     return RunResult(run_dir, exit_code, summary)
 
@@ -265,7 +265,7 @@ def _loop(config: RunConfig, host: Host, progress: bool) -> tuple[int, str, bool
     """Tick until the end; stop early at the safe state unless recovery is on."""
     ticks = config.ticks
     if config.realtime_priority:
-        from dsp_target.target import apply_scheduling
+        from dualarm_hil.dsp_target.target import apply_scheduling
 
         for note in apply_scheduling(config.realtime_priority, ()):
             click.echo(f"dualarm-hil host: {note}", err=True)

@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from host.config import (
+from dualarm_hil.host.config import (
     CLOCKS,
     CONTROLLERS,
     DRIVES,
@@ -18,7 +18,7 @@ from host.config import (
     RunConfig,
     load_scenario,
 )
-from host.config import config_from_mapping as _apply
+from dualarm_hil.host.config import config_from_mapping as _apply
 
 DEFAULT_SCENARIO = "paper-joint-4kg"
 
@@ -66,7 +66,7 @@ def _run_options(command: Any) -> Any:
 
 def build_config(scenario: str, overrides: dict[str, Any]) -> RunConfig:
     """The scenario with the command-line values applied; ConfigError on a bad value."""
-    from host.trajectories import TRAJECTORIES
+    from dualarm_hil.host.trajectories import TRAJECTORIES
 
     config = load_scenario(scenario)
     extra_faults = list(overrides.pop("extra_faults", ()) or ())
@@ -83,7 +83,7 @@ def build_config(scenario: str, overrides: dict[str, Any]) -> RunConfig:
 
 def _execute(scenario: str, out: Path | None, plot: bool, as_json: bool,
              with_target: bool, overrides: dict[str, Any]) -> int:
-    from host.run import execute_run, summary_table
+    from dualarm_hil.host.run import execute_run, summary_table
 
     try:
         config = build_config(scenario, overrides)
@@ -123,7 +123,7 @@ def _run_dir(path: Path) -> Path:
 @click.argument("run_dir", type=click.Path(path_type=Path, exists=True, file_okay=False))
 def plot(run_dir: Path) -> None:
     """Redraw tracking.png and errors.png of a run directory."""
-    from host.plots import plot_run
+    from dualarm_hil.host.plots import plot_run
 
     for path in plot_run(_run_dir(run_dir)):
         click.echo(str(path))
@@ -136,8 +136,8 @@ def plot(run_dir: Path) -> None:
               show_default=True, help="PNG to write.")
 def compare(run_dirs: tuple[Path, ...], out: Path) -> None:
     """Errors of several runs on common axes, and their table side by side."""
-    from host.plots import plot_compare
-    from host.rundir import read_summary
+    from dualarm_hil.host.plots import plot_compare
+    from dualarm_hil.host.rundir import read_summary
 
     dirs = [_run_dir(d) for d in run_dirs]
     summaries = [read_summary(d) for d in dirs]
@@ -168,8 +168,13 @@ def doctor() -> None:
     import platform
     from importlib import metadata
 
-    from host.linktiming import link_timing
-    from protocol.bus import BusSpec, kernel_can_available, resolve_interface, vcan_interface_up
+    from dualarm_hil.host.linktiming import link_timing
+    from dualarm_hil.protocol.bus import (
+        BusSpec,
+        kernel_can_available,
+        resolve_interface,
+        vcan_interface_up,
+    )
 
     click.echo(f"python {platform.python_version()} on {platform.system()} {platform.release()}")
     for package in ("dualarm-hil", "numpy", "pybullet", "python-can", "cantools", "anycrc",
@@ -179,7 +184,7 @@ def doctor() -> None:
         except metadata.PackageNotFoundError:
             click.echo(f"  {package:<12} MISSING")
     try:
-        from host.quiet_pybullet import pybullet
+        from dualarm_hil.host.quiet_pybullet import pybullet
 
         client = pybullet.connect(pybullet.DIRECT)
         pybullet.disconnect(client)
@@ -200,6 +205,6 @@ def doctor() -> None:
 @click.command("faults")
 def faults() -> None:
     """List the faults that --fault and scenario files accept, with examples."""
-    from host.faults import describe_faults
+    from dualarm_hil.host.faults import describe_faults
 
     click.echo(describe_faults())

@@ -35,11 +35,11 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from host.drives import REDUCTION, Drive
-from host.plant import DualArmPlant
-from host.resolver import Resolvers
-from host.trajectories import Trajectory
-from protocol.parameters import N_JOINTS
+from dualarm_hil.host.drives import REDUCTION, Drive
+from dualarm_hil.host.plant import DualArmPlant
+from dualarm_hil.host.resolver import Resolvers
+from dualarm_hil.host.trajectories import Trajectory
+from dualarm_hil.protocol.parameters import N_JOINTS
 
 Vector = npt.NDArray[np.float64]
 

@@ -46,10 +46,10 @@ from typing import TYPE_CHECKING, Any
 import click
 import numpy as np
 
-from host.faults import FaultSpecError, parse_fault
+from dualarm_hil.host.faults import FaultSpecError, parse_fault
 
 if TYPE_CHECKING:
-    from host.config import RunConfig
+    from dualarm_hil.host.config import RunConfig
 
 MAX_AXES = 2
 MAX_VALUES_PER_AXIS = 100
@@ -314,7 +314,7 @@ def make_tasks(grid: Grid, forwarded: Sequence[str], out_dir: Path, sweep_id: st
     for point in grid.points:
         channel = f"sweep-{sweep_id}-{point.index:03d}"
         run_dir = out_dir / "points" / f"p{point.index:03d}"
-        args = [sys.executable, "-m", "tools.cli", "run", *forwarded, "--bus", f"uvcan:{channel}",
+        args = [sys.executable, "-m", "dualarm_hil", "run", *forwarded, "--bus", f"uvcan:{channel}",
                 "--out", str(run_dir), "--no-plot"]
         for spec in point.faults:
             args += ["--fault", spec]
@@ -374,7 +374,7 @@ def stop_processes(processes: Sequence[subprocess.Popen[bytes]],
 
 
 def _launch(task: Task) -> subprocess.Popen[bytes]:
-    from host.target_proc import _die_with_parent
+    from dualarm_hil.host.target_proc import _die_with_parent
 
     task.run_dir.mkdir(parents=True, exist_ok=True)
     with (task.run_dir / "run.log").open("ab") as log:
@@ -603,8 +603,8 @@ def _default_jobs() -> int:
 
 def _validate_points(grid: Grid, scenario: str, overrides: dict[str, Any]) -> RunConfig:
     """Every point's configuration is checked before anything starts; the first is returned."""
-    from host.config import ConfigError
-    from host.run_commands import build_config
+    from dualarm_hil.host.config import ConfigError
+    from dualarm_hil.host.run_commands import build_config
 
     try:
         configs = [build_config(scenario, {**overrides, "extra_faults": list(point.faults)})

@@ -29,7 +29,7 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child
 
 def target_command(options: Sequence[str]) -> list[str]:
     """The command line of ``dualarm-hil target`` with ``options``, with this Python."""
-    return [sys.executable, "-m", "tools.cli", "target", *options]
+    return [sys.executable, "-m", "dualarm_hil.dsp_target", *options]
 
 
 def start_target(options: Sequence[str], log_path: Path) -> subprocess.Popen[bytes]:
@@ -138,7 +138,7 @@ class Babbler:
     def __call__(self, fault: Any, start: bool) -> None:
         if start:
             self.processes[fault.spec] = subprocess.Popen(
-                [sys.executable, "-m", "host.babbler", "--bus", self.bus_spec,
+                [sys.executable, "-m", "dualarm_hil.host.babbler", "--bus", self.bus_spec,
                  "--rate", repr(fault.params["rate_hz"]),
                  "--id", str(fault.params.get("id", 1)), "--len", str(fault.params.get("len", 64))],
                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,

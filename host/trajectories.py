@@ -43,8 +43,13 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from host import kinematics
-from protocol.parameters import JOINTS_PER_ARM, N_JOINTS, joint_limits_rad, neutral_pose_rad
+from dualarm_hil.host import kinematics
+from dualarm_hil.protocol.parameters import (
+    JOINTS_PER_ARM,
+    N_JOINTS,
+    joint_limits_rad,
+    neutral_pose_rad,
+)
 
 Vector = NDArray[np.float64]
 

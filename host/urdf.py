@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from protocol.parameters import (
+from dualarm_hil.protocol.parameters import (
     ARM_GEOMETRY,
     JOINTS_PER_ARM,
     TABLE_1_ARM,

@@ -27,7 +27,7 @@ from typing import Any
 
 import can
 
-from protocol.uvcan import UvcanChannelError, validate_channel
+from dualarm_hil.protocol.uvcan import UvcanChannelError, validate_channel
 
 AUTO = "auto"
 UVCAN = "uvcan"

@@ -43,10 +43,16 @@ from typing import Any, NamedTuple, Protocol
 import anycrc
 from cantools.database.can import Message, Signal
 
-from protocol.database import load_database
-from protocol.e2e import data_id_crc
-from protocol.errors import CrcError, LayoutError, LengthError, RangeError, UnknownIdError
-from protocol.parameters import JOINTS_PER_ARM, N_JOINTS
+from dualarm_hil.protocol.database import load_database
+from dualarm_hil.protocol.e2e import data_id_crc
+from dualarm_hil.protocol.errors import (
+    CrcError,
+    LayoutError,
+    LengthError,
+    RangeError,
+    UnknownIdError,
+)
+from dualarm_hil.protocol.parameters import JOINTS_PER_ARM, N_JOINTS
 
 _crc = anycrc.Model("CRC8-SAE-J1850").calc  # the E2E CRC of protocol.e2e, called directly
 _BYTES = tuple(bytes((value,)) for value in range(256))  # CRC byte -> bytes, no allocation

@@ -13,7 +13,7 @@ from pathlib import Path
 import cantools
 from cantools.database.can import Database, Message
 
-from protocol.errors import UnknownIdError
+from dualarm_hil.protocol.errors import UnknownIdError
 
 #: Path of the DBC file.
 DBC_PATH = Path(__file__).with_name("dualarm.dbc")

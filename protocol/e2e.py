@@ -24,7 +24,7 @@ from functools import cache
 
 import anycrc
 
-from protocol.errors import ConfigError, RepeatedError, StaleError
+from dualarm_hil.protocol.errors import ConfigError, RepeatedError, StaleError
 
 _CRC8 = anycrc.Model("CRC8-SAE-J1850")
 _calc = _CRC8.calc

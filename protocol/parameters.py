@@ -2,7 +2,7 @@
 
 It lives in ``protocol`` because both sides read it: the host (plant, drives,
 resolvers) and the DSP target (motor constants, gains), and the target must never
-import host code.
+import dualarm_hil.host code.
 
 Sources (the paper in ``shared/seed``):
 

@@ -18,17 +18,17 @@ import click
 
 #: name -> "module:attribute" of a click command.
 COMMANDS: dict[str, str] = {
-    "urdf": "host.commands:urdf",
-    "plant-info": "host.commands:plant_info",
-    "budget": "dsp_target.commands:budget",
-    "target": "dsp_target.commands:target",
-    "run": "host.run_commands:run",
-    "host": "host.run_commands:host",
-    "plot": "host.run_commands:plot",
-    "compare": "host.run_commands:compare",
-    "doctor": "host.run_commands:doctor",
-    "faults": "host.run_commands:faults",
-    "sweep": "host.sweep:sweep",
+    "urdf": "dualarm_hil.host.commands:urdf",
+    "plant-info": "dualarm_hil.host.commands:plant_info",
+    "budget": "dualarm_hil.dsp_target.commands:budget",
+    "target": "dualarm_hil.dsp_target.commands:target",
+    "run": "dualarm_hil.host.run_commands:run",
+    "host": "dualarm_hil.host.run_commands:host",
+    "plot": "dualarm_hil.host.run_commands:plot",
+    "compare": "dualarm_hil.host.run_commands:compare",
+    "doctor": "dualarm_hil.host.run_commands:doctor",
+    "faults": "dualarm_hil.host.run_commands:faults",
+    "sweep": "dualarm_hil.host.sweep:sweep",
 }
 
 USAGE_EXIT_CODE = 2

@@ -3,7 +3,7 @@ bus) and get its summary and telemetry back.
 
 As a library::
 
-    from tools.hil import run_scenario
+    from dualarm_hil.tools.hil import run_scenario
 
     run = run_scenario("paper-joint-4kg", duration=2, faults=["latency=1ms,dir=both"])
     assert run.exit_code == 0
@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from host.telemetry import Telemetry
+from dualarm_hil.host.telemetry import Telemetry
 
 _counter = itertools.count()
 
@@ -88,7 +88,7 @@ def run_scenario(scenario: str = "paper-joint-4kg", *, out: Path | None = None,
     if out is None:
         out = Path("runs") / f"hil-{uuid.uuid4().hex[:8]}"
     channel = bus or f"uvcan:hil{uuid.uuid4().hex[:10]}"
-    args = [sys.executable, "-m", "tools.cli", "run", "--scenario", scenario, "--bus", channel,
+    args = [sys.executable, "-m", "dualarm_hil", "run", "--scenario", scenario, "--bus", channel,
             "--out", str(out), "--json", "--plot" if plot else "--no-plot"]
     for spec in faults:
         args += ["--fault", spec]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.hil import HilRunner, make_runner
+from dualarm_hil.tools.hil import HilRunner, make_runner
 
 
 def pytest_configure(config: pytest.Config) -> None:

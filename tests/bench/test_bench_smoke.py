@@ -123,7 +123,7 @@ def test_wallclock_analysis_of_a_synthetic_run_dir(tmp_path: Path) -> None:
 def test_cut_urdf_keeps_the_first_joints(n_joints: int) -> None:
     import xml.etree.ElementTree as ET
 
-    from host.urdf import urdf_text
+    from dualarm_hil.host.urdf import urdf_text
 
     root = ET.fromstring(cut_urdf(urdf_text(), n_joints))
     revolute = [j.get("name") for j in root.iter("joint") if j.get("type") == "revolute"]

@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dsp_target.adaptive import AdaptiveLaw, block_size
-from dsp_target.gains import AdaptationGains, ControllerError, GainSet, InitialGains
+from dualarm_hil.dsp_target.adaptive import AdaptiveLaw, block_size
+from dualarm_hil.dsp_target.gains import AdaptationGains, ControllerError, GainSet, InitialGains
 
 TS = 0.001
 GAIN_ORDER = ("A", "B", "C", "P", "V")

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from dsp_target.budget import (
+from dualarm_hil.dsp_target.budget import (
     C80_COSTS,
     OP_NAMES,
     RX_STAGES,
@@ -27,9 +27,9 @@ from dsp_target.budget import (
     rx_frame_ops,
     shortest_period_s,
 )
-from dsp_target.controller import make_controller
-from dsp_target.gains import load_gains
-from tools.cli import main
+from dualarm_hil.dsp_target.controller import make_controller
+from dualarm_hil.dsp_target.gains import load_gains
+from dualarm_hil.tools.cli import main
 
 CASES = [
     pytest.param(kind, structure, drive, n, id=f"{kind}-{structure}-{drive}-n{n}")

@@ -10,13 +10,17 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from dsp_target.controller import make_controller
-from host.drives import make_drive
-from host.plant import DualArmPlant, PlantConfig
-from host.resolver import Resolvers
-from host.sim import SimResult, simulate
-from host.trajectories import make_trajectory
-from protocol.parameters import DRIVE_INDUCTANCE_H, INERTIA_UNCERTAINTY, SAMPLING_PERIOD_S
+from dualarm_hil.dsp_target.controller import make_controller
+from dualarm_hil.host.drives import make_drive
+from dualarm_hil.host.plant import DualArmPlant, PlantConfig
+from dualarm_hil.host.resolver import Resolvers
+from dualarm_hil.host.sim import SimResult, simulate
+from dualarm_hil.host.trajectories import make_trajectory
+from dualarm_hil.protocol.parameters import (
+    DRIVE_INDUCTANCE_H,
+    INERTIA_UNCERTAINTY,
+    SAMPLING_PERIOD_S,
+)
 
 DURATION_S = 5.0  # trajectory C's own length
 DELAY_S = SAMPLING_PERIOD_S

@@ -5,8 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dsp_target.output import OutputStage, normalize_drive_mode
-from protocol.parameters import DRIVE_BUS_VOLTAGE_V, drive_current_limit_a, motor, reduction
+from dualarm_hil.dsp_target.output import OutputStage, normalize_drive_mode
+from dualarm_hil.protocol.parameters import (
+    DRIVE_BUS_VOLTAGE_V,
+    drive_current_limit_a,
+    motor,
+    reduction,
+)
 
 F32 = np.float32
 

@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dsp_target.adaptive import AdaptiveLaw
-from dsp_target.gains import GainSet, InitialGains, PidGains
-from dsp_target.pid import PidLaw
+from dualarm_hil.dsp_target.adaptive import AdaptiveLaw
+from dualarm_hil.dsp_target.gains import GainSet, InitialGains, PidGains
+from dualarm_hil.dsp_target.pid import PidLaw
 
 TS = 0.001
 INITIAL = InitialGains(nominal_inertia_kgm2=(1.2, 0.8, 0.5, 0.1, 1.1, 0.9, 0.4, 0.05))

@@ -18,7 +18,7 @@ import can
 import numpy as np
 import pytest
 
-from dsp_target.budget import (
+from dualarm_hil.dsp_target.budget import (
     C80_COSTS,
     DEFAULT_CLOCK,
     CycleCount,
@@ -27,13 +27,20 @@ from dsp_target.budget import (
     cycles_per_tick,
     io_ops,
 )
-from dsp_target.controller import Controller, make_controller
-from dsp_target.target import Target, TargetConfig
-from protocol import codec
-from protocol.bus import open_bus
-from protocol.codec import ArmCommand, CommandFrame, DriveMode, NodeId, StatusFrame, TargetState
-from protocol.e2e import frame_crc
-from protocol.uvcan import channel_dir
+from dualarm_hil.dsp_target.controller import Controller, make_controller
+from dualarm_hil.dsp_target.target import Target, TargetConfig
+from dualarm_hil.protocol import codec
+from dualarm_hil.protocol.bus import open_bus
+from dualarm_hil.protocol.codec import (
+    ArmCommand,
+    CommandFrame,
+    DriveMode,
+    NodeId,
+    StatusFrame,
+    TargetState,
+)
+from dualarm_hil.protocol.e2e import frame_crc
+from dualarm_hil.protocol.uvcan import channel_dir
 
 N = 8
 F32 = np.float32

@@ -9,8 +9,8 @@ import can
 import numpy as np
 import pytest
 
-from dsp_target.controller import make_controller
-from dsp_target.target import (
+from dualarm_hil.dsp_target.controller import make_controller
+from dualarm_hil.dsp_target.target import (
     Target,
     TargetConfig,
     TargetConfigError,

@@ -6,7 +6,7 @@ import random
 
 import pytest
 
-from dsp_target.budget import RX_STAGES, TickMeter, cycles_per_tick, database_message
+from dualarm_hil.dsp_target.budget import RX_STAGES, TickMeter, cycles_per_tick, database_message
 
 FRAMES = ("SENSOR", "REFERENCE_A", "REFERENCE_B", "SYNC")
 

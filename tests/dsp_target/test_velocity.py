@@ -7,7 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from dsp_target.velocity import VelocityEstimator, counts_to_angle_rad, radians_per_count
+from dualarm_hil.dsp_target.velocity import (
+    VelocityEstimator,
+    counts_to_angle_rad,
+    radians_per_count,
+)
 
 TS = 0.001
 # N = 1/r of Table 1: 100, 80, 200, 75, mirrored

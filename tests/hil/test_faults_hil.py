@@ -19,8 +19,8 @@ import can
 import numpy as np
 import pytest
 
-from protocol.bus import open_bus
-from tools.hil import HilRun, HilRunner, make_runner
+from dualarm_hil.protocol.bus import open_bus
+from dualarm_hil.tools.hil import HilRun, HilRunner, make_runner
 
 pytestmark = pytest.mark.hil
 
@@ -227,7 +227,7 @@ def test_malformed_fault_spec_shows_the_grammar(tmp_path: Path) -> None:
     import subprocess
     import sys
 
-    done = subprocess.run([sys.executable, "-m", "tools.cli", "run", "--fault", "latency=fast",
+    done = subprocess.run([sys.executable, "-m", "dualarm_hil", "run", "--fault", "latency=fast",
                            "--out", str(tmp_path / "x")], capture_output=True, text=True,
                           timeout=60)
     assert done.returncode == 2

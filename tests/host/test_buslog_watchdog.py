@@ -7,8 +7,8 @@ from pathlib import Path
 import can
 import pytest
 
-from host.buslog import BusLog, candump_line
-from host.watchdog import Watchdog
+from dualarm_hil.host.buslog import BusLog, candump_line
+from dualarm_hil.host.watchdog import Watchdog
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from host.config import (
+from dualarm_hil.host.config import (
     ConfigError,
     config_from_mapping,
     list_scenarios,

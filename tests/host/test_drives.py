@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from host.drives import (
+from dualarm_hil.host.drives import (
     DriveError,
     IdealCurrentDrive,
     PwmVoltageDrive,
     UnknownDriveModeError,
     make_drive,
 )
-from protocol.parameters import (
+from dualarm_hil.protocol.parameters import (
     DRIVE_BUS_VOLTAGE_V,
     DRIVE_CURRENT_LIMIT_A,
     N_JOINTS,

@@ -8,7 +8,7 @@ import can
 import numpy as np
 import pytest
 
-from host.faults import (
+from dualarm_hil.host.faults import (
     KINDS,
     FaultInjector,
     FaultSpecError,

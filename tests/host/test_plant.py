@@ -8,9 +8,9 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from host import kinematics
-from host.plant import DualArmPlant, JointState, PlantConfig, PlantError, RobotModel
-from protocol.parameters import (
+from dualarm_hil.host import kinematics
+from dualarm_hil.host.plant import DualArmPlant, JointState, PlantConfig, PlantError, RobotModel
+from dualarm_hil.protocol.parameters import (
     GRAVITY_M_S2,
     JOINTS_PER_ARM,
     N_JOINTS,

@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from host.resolver import (
+from dualarm_hil.host.resolver import (
     RESOLUTION_RAD,
     ResolverError,
     Resolvers,
     counts_to_joint_rad,
     joint_rad_to_counts,
 )
-from protocol.parameters import N_JOINTS, neutral_pose_rad
+from dualarm_hil.protocol.parameters import N_JOINTS, neutral_pose_rad
 
 GEAR = [100, 80, 200, 75, 100, 80, 200, 75]
 NEUTRAL = np.array(neutral_pose_rad())

@@ -17,8 +17,8 @@ from typing import Any
 
 import pytest
 
-from host.rundir import SUMMARY_KEYS
-from host.telemetry import Telemetry
+from dualarm_hil.host.rundir import SUMMARY_KEYS
+from dualarm_hil.host.telemetry import Telemetry
 from tests.processes import alive, children
 
 pytestmark = pytest.mark.hil
@@ -32,7 +32,7 @@ def _channel() -> str:
 
 
 def _run_args(out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "tools.cli", "run", "--bus", f"uvcan:{_channel()}",
+    return [sys.executable, "-m", "dualarm_hil", "run", "--bus", f"uvcan:{_channel()}",
             "--out", str(out), *extra]
 
 

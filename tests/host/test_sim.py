@@ -9,12 +9,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from host.drives import IdealCurrentDrive
-from host.plant import DualArmPlant, PlantConfig
-from host.resolver import Resolvers, joint_rad_to_counts
-from host.sim import SimError, simulate
-from host.trajectories import make_trajectory
-from protocol.parameters import N_JOINTS
+from dualarm_hil.host.drives import IdealCurrentDrive
+from dualarm_hil.host.plant import DualArmPlant, PlantConfig
+from dualarm_hil.host.resolver import Resolvers, joint_rad_to_counts
+from dualarm_hil.host.sim import SimError, simulate
+from dualarm_hil.host.trajectories import make_trajectory
+from dualarm_hil.protocol.parameters import N_JOINTS
 
 PERIOD_S = 0.001
 SUBSTEPS = 4

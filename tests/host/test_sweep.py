@@ -16,9 +16,9 @@ from typing import Any
 import matplotlib.image
 import pytest
 
-from host.config import load_scenario
-from host.faults import parse_fault
-from host.sweep import (
+from dualarm_hil.host.config import load_scenario
+from dualarm_hil.host.faults import parse_fault
+from dualarm_hil.host.sweep import (
     Grid,
     PointResult,
     SweepRunner,
@@ -31,8 +31,8 @@ from host.sweep import (
     use_log_scale,
     write_csv,
 )
+from dualarm_hil.tools.cli import main
 from tests.processes import alive
-from tools.cli import main
 
 # --------------------------------------------------------------------------- grid expansion
 
@@ -321,7 +321,7 @@ def test_interrupt_stops_children_and_their_detached_grandchildren(tmp_path: Pat
 
 
 def _sweep_command(out: Path, *args: str) -> list[str]:
-    return [sys.executable, "-m", "tools.cli", "sweep", "--out", str(out), *args]
+    return [sys.executable, "-m", "dualarm_hil", "sweep", "--out", str(out), *args]
 
 
 @pytest.mark.hil

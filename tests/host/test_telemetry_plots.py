@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from host.plots import plot_compare, plot_run
-from host.telemetry import (
+from dualarm_hil.host.plots import plot_compare, plot_run
+from dualarm_hil.host.telemetry import (
     PER_JOINT,
     SCALARS_AFTER,
     Telemetry,

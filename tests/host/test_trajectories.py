@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from host import kinematics
-from host.trajectories import (
+from dualarm_hil.host import kinematics
+from dualarm_hil.host.trajectories import (
     LIMIT_MARGIN_RAD,
     MIRROR_SIGNS,
     TRAJECTORIES,
@@ -23,7 +23,12 @@ from host.trajectories import (
     trapezoid_move_knots,
     velocity_profile_pieces,
 )
-from protocol.parameters import ARM_GEOMETRY, N_JOINTS, joint_limits_rad, neutral_pose_rad
+from dualarm_hil.protocol.parameters import (
+    ARM_GEOMETRY,
+    N_JOINTS,
+    joint_limits_rad,
+    neutral_pose_rad,
+)
 
 NAMES = sorted(TRAJECTORIES)
 NEUTRAL = np.array(neutral_pose_rad())

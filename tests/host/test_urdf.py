@@ -12,8 +12,8 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from host import kinematics
-from host.urdf import (
+from dualarm_hil.host import kinematics
+from dualarm_hil.host.urdf import (
     EMPTY_PAYLOAD_KG,
     UrdfError,
     joint_name,
@@ -21,7 +21,7 @@ from host.urdf import (
     payload_link_name,
     urdf_text,
 )
-from protocol.parameters import (
+from dualarm_hil.protocol.parameters import (
     ARM_GEOMETRY,
     JOINTS_PER_ARM,
     N_JOINTS,

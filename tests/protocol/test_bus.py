@@ -11,8 +11,8 @@ from pathlib import Path
 import can
 import pytest
 
-from protocol import bus as bus_module
-from protocol.bus import (
+from dualarm_hil.protocol import bus as bus_module
+from dualarm_hil.protocol.bus import (
     BusError,
     BusSpec,
     BusSpecError,
@@ -22,7 +22,7 @@ from protocol.bus import (
     resolve_interface,
     vcan_interface_up,
 )
-from protocol.uvcan import ENV_BASE_DIR, UserspaceVcanBus
+from dualarm_hil.protocol.uvcan import ENV_BASE_DIR, UserspaceVcanBus
 
 
 @pytest.fixture

@@ -14,8 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol import codec, e2e
-from protocol.codec import (
+from dualarm_hil.protocol import codec, e2e
+from dualarm_hil.protocol.codec import (
     ArmCommand,
     ArmFrame,
     CommandFrame,
@@ -30,8 +30,8 @@ from protocol.codec import (
     SyncFrame,
     TargetState,
 )
-from protocol.database import load_database
-from protocol.errors import (
+from dualarm_hil.protocol.database import load_database
+from dualarm_hil.protocol.errors import (
     CrcError,
     LayoutError,
     LengthError,

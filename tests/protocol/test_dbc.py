@@ -10,10 +10,10 @@ from pathlib import Path
 import can
 import pytest
 
-from protocol import codec
-from protocol.codec import DriveMode, NodeId, TargetState
-from protocol.database import DBC_PATH, load_database, message, messages
-from protocol.errors import UnknownIdError
+from dualarm_hil.protocol import codec
+from dualarm_hil.protocol.codec import DriveMode, NodeId, TargetState
+from dualarm_hil.protocol.database import DBC_PATH, load_database, message, messages
+from dualarm_hil.protocol.errors import UnknownIdError
 
 CANTOOLS = Path(sys.executable).with_name("cantools")
 FD_LENGTHS = {0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64}

@@ -7,8 +7,8 @@ from crccheck.crc import Crc8SaeJ1850
 from hypothesis import given
 from hypothesis import strategies as st
 
-from protocol import e2e
-from protocol.errors import (
+from dualarm_hil.protocol import e2e
+from dualarm_hil.protocol.errors import (
     ConfigError,
     CrcError,
     InfeasibleScheduleError,

@@ -1,7 +1,7 @@
 """Kernel SocketCAN on ``vcan0`` through the project's bus function (``make test-vcan``).
 
 These run where the kernel has AF_CAN and ``vcan0`` is up: inside the VM that
-``tools/vcan_vm.py`` boots on machines without kernel CAN, or directly on a Linux host.
+``devtools/vcan_vm.py`` boots on machines without kernel CAN, or directly on a Linux host.
 Elsewhere they are skipped with the reason.
 """
 
@@ -25,8 +25,8 @@ from typing import Any
 import can
 import pytest
 
-from protocol.bus import BusSpec, kernel_can_available, open_bus, vcan_interface_up
-from tools import vcan_vm
+from devtools import vcan_vm
+from dualarm_hil.protocol.bus import BusSpec, kernel_can_available, open_bus, vcan_interface_up
 
 PROJECT_DIR = Path(__file__).resolve().parents[2]
 CHANNEL = "vcan0"
@@ -54,7 +54,7 @@ pytestmark = [
 
 ECHO_PROCESS = """
 import sys
-from protocol.bus import open_bus
+from dualarm_hil.protocol.bus import open_bus
 count = int(sys.argv[1])
 with open_bus("socketcan:vcan0") as bus:
     print("ready", flush=True)
@@ -371,7 +371,7 @@ def test_candump_log_decodes_with_cantools_and_the_project_dbc(
 
 
 def _run_command_exists() -> bool:
-    from tools.cli import COMMANDS
+    from dualarm_hil.tools.cli import COMMANDS
 
     return "run" in COMMANDS
 
@@ -394,7 +394,7 @@ def hil_run_command(out_dir: Path) -> list[str]:
 
 @pytest.fixture(scope="module")
 def hil_run(tmp_path_factory: pytest.TempPathFactory) -> HilRun:
-    """The VM's HIL run (results handed in by tools/vcan_vm.py), or one made here."""
+    """The VM's HIL run (results handed in by devtools/vcan_vm.py), or one made here."""
     if not _run_command_exists():
         pytest.skip("`dualarm-hil run` does not exist yet")
     results = os.environ.get(vcan_vm.RESULTS_ENV)

@@ -15,10 +15,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol import codec, timing
-from protocol.database import messages
-from protocol.errors import ConfigError, InfeasibleScheduleError
-from protocol.timing import BusConfig, FrameBits, arbitrate, frame_bits
+from dualarm_hil.protocol import codec, timing
+from dualarm_hil.protocol.database import messages
+from dualarm_hil.protocol.errors import ConfigError, InfeasibleScheduleError
+from dualarm_hil.protocol.timing import BusConfig, FrameBits, arbitrate, frame_bits
 
 US = 1e-6
 

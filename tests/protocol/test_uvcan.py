@@ -22,7 +22,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.uvcan import (
+from dualarm_hil.protocol.uvcan import (
     ENV_BASE_DIR,
     FLAG_FD,
     FLAG_REMOTE,
@@ -94,7 +94,7 @@ def same_frame(a: can.Message, b: can.Message) -> bool:
 
 def test_entry_point_registers_uvcan_interface(base_dir: str) -> None:
     names = {ep.name: ep.value for ep in importlib.metadata.entry_points(group="can.interface")}
-    assert names.get("uvcan") == "protocol.uvcan:UserspaceVcanBus"
+    assert names.get("uvcan") == "dualarm_hil.protocol.uvcan:UserspaceVcanBus"
     with can.Bus(interface="uvcan", channel="ep0", fd=True) as bus:
         assert isinstance(bus, UserspaceVcanBus)
         assert bus.protocol is can.CanProtocol.CAN_FD

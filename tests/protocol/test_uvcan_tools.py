@@ -16,7 +16,7 @@ from pathlib import Path
 import can
 import pytest
 
-from protocol.uvcan import ENV_BASE_DIR, UserspaceVcanBus, channel_dir
+from dualarm_hil.protocol.uvcan import ENV_BASE_DIR, UserspaceVcanBus, channel_dir
 
 CHANNEL = "tools0"
 # One line of python-can's CanutilsLogWriter (candump -L plus a direction mark).

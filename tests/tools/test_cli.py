@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from tools.cli import COMMANDS, main
+from dualarm_hil.tools.cli import COMMANDS, main
 
 
 def test_unknown_command_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
@@ -22,7 +22,7 @@ def test_unknown_command_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[st
 
 def test_help_lists_every_registered_command() -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "--help"], capture_output=True, text=True, check=True
+        [sys.executable, "-m", "dualarm_hil", "--help"], capture_output=True, text=True, check=True
     ).stdout
     for name in COMMANDS:
         assert name in out

@@ -1,6 +1,6 @@
 """Run the socketcan tests on a real kernel ``vcan0``, inside a small VM when needed.
 
-``python -m tools.vcan_vm`` (``make test-vcan``) decides by what the running kernel offers:
+``python -m devtools.vcan_vm`` (``make test-vcan``) decides by what the running kernel offers:
 
 ======================  ==============================================================
 running kernel          what happens
@@ -288,7 +288,7 @@ def _version_key(version: str) -> tuple[int, ...]:
 
 def hil_run_available() -> bool:
     """Whether ``dualarm-hil run`` is registered (it is added by another issue)."""
-    from tools.cli import COMMANDS
+    from dualarm_hil.tools.cli import COMMANDS
 
     return "run" in COMMANDS
 
@@ -553,7 +553,7 @@ def timing_line(kernel_version: str, outcome: VmOutcome) -> str:
 
 def default_host() -> Host:
     """Probes bound to this machine."""
-    from protocol.bus import kernel_can_available, vcan_interface_up
+    from dualarm_hil.protocol.bus import kernel_can_available, vcan_interface_up
 
     return Host(
         kernel_can_available=kernel_can_available,
@@ -683,7 +683,7 @@ def summary_line(summary: Path) -> str:
 
 def parse_arguments(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog="python -m tools.vcan_vm", description=__doc__.split("\n")[0]
+        prog="python -m devtools.vcan_vm", description=__doc__.split("\n")[0]
     )
     parser.add_argument(
         "--timeout-s",

@@ -1,4 +1,4 @@
-"""Decisions of tools/vcan_vm.py on the normal machine: skip, direct, VM, install, loud failures.
+"""Decisions of devtools/vcan_vm.py on the normal machine: skip, direct, VM, install, loud failures.
 
 The host probes are fakes; the VM itself is replaced by small shell commands that behave like
 vng (write the guest's files, hang, or die) so the timing, timeout and status paths run for real.
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from tools import vcan_vm
-from tools.vcan_vm import (
+from devtools import vcan_vm
+from devtools.vcan_vm import (
     DONE_FILE,
     HIL_STATUS_FILE,
     PYTEST_STATUS_FILE,

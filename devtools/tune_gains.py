@@ -1,6 +1,6 @@
 """Reproducible gain search for the adaptive law; writes ``dsp_target/gains/tuned.toml``.
 
-Run: ``.venv/bin/python -m tools.tune_gains --seed 0`` (about two minutes on one core).
+Run: ``.venv/bin/python -m devtools.tune_gains --seed 0`` (about two minutes on one core).
 
 What is searched: five log10 multipliers on the paper's list (Section IV), one per gain
 group, the inner weights p_x1, p_x2 and hence their ratios kept as printed:
@@ -70,14 +70,14 @@ from typing import Any
 
 import numpy as np
 
-from dsp_target.controller import make_controller
-from dsp_target.gains import GAINS_DIR, AdaptationGains, GainSet, load_gains
-from host.drives import make_drive
-from host.plant import DualArmPlant, PlantConfig
-from host.resolver import Resolvers
-from host.sim import SimResult, simulate
-from host.trajectories import make_trajectory
-from protocol.parameters import (
+from dualarm_hil.dsp_target.controller import make_controller
+from dualarm_hil.dsp_target.gains import GAINS_DIR, AdaptationGains, GainSet, load_gains
+from dualarm_hil.host.drives import make_drive
+from dualarm_hil.host.plant import DualArmPlant, PlantConfig
+from dualarm_hil.host.resolver import Resolvers
+from dualarm_hil.host.sim import SimResult, simulate
+from dualarm_hil.host.trajectories import make_trajectory
+from dualarm_hil.protocol.parameters import (
     DRIVE_INDUCTANCE_H,
     INERTIA_UNCERTAINTY,
     N_JOINTS,
@@ -307,8 +307,8 @@ def toml_text(
     """The tuned set as TOML, with its provenance in comments."""
     a = gains.adaptation
     lines = [
-        "# Written by tools/tune_gains.py: do not edit by hand, rerun the script.",
-        f"# Command: .venv/bin/python -m tools.tune_gains --seed {seed}",
+        "# Written by devtools/tune_gains.py: do not edit by hand, rerun the script.",
+        f"# Command: .venv/bin/python -m devtools.tune_gains --seed {seed}",
         f"# Objective: mean RMS position error over the joints, trajectory {TRAJECTORY} "
         f"({DURATION_S:g} s),",
         f"#   {NOMINAL_PAYLOAD_KG:g} kg per arm, +{INERTIA_UNCERTAINTY:.0%} inertia, "
@@ -330,7 +330,7 @@ def toml_text(
         )
     lines += [
         'name = "tuned"',
-        'description = "paper list rescaled per gain group by tools/tune_gains.py; '
+        'description = "paper list rescaled per gain group by devtools/tune_gains.py; '
         'inertia-weighted rates"',
         "",
         "[adaptation]",
