@@ -17,6 +17,22 @@ solves q̈ = (M + D_r)⁻¹(τ_total − h) with D_r = diag(N²·Jm), and hands 
 is then exactly that q̈ (measured: 1e-15 against (M + D_r)⁻¹τ). τ_total = τ +
 friction, the friction taken at the sub-step's starting velocity.
 
+Two ways to advance (both solve the rotor term exactly at every evaluation):
+
+* ``step(τ)``: one fixed sub-step of ``period_s / substeps`` (PyBullet's semi-implicit
+  Euler), the input checked. ``substeps`` now means only this fixed grid: ``host.sim``,
+  the plant tests and the fixed-grid scheme of :mod:`host.plant_accuracy` use it.
+* ``advance_to(t_end, τ)``: the event-driven segments of the host loop. A period is cut
+  at the arrival of each command (t_k → arrival → t_{k+1}) and each segment is one Heun
+  step (explicit trapezoid: q̈ at the start and at the Euler-predicted end, averaged).
+  PyBullet does the step: driven at half the mean acceleration, its v ← v + h·a,
+  q ← q + h·v lands exactly on Heun's position, and the velocity is then set to Heun's
+  (``resetJointStatesMultiDof``); when a joint-limit constraint acted inside the step
+  PyBullet's own state stands. Measured (``host.plant_accuracy``, adaptive law, 4 kg,
+  +6 %, command arriving 0.83 ms into each period, 2 s) against a reference of ≥ 40
+  Heun steps per period cut at the exact arrival: 4 fixed Euler sub-steps err
+  7.4e-5 rad max, the two Heun segments 4.8e-6 rad.
+
 Coulomb friction is the smooth ``tanh`` model (no stick phase): a true stick model
 of 8 coupled joints needs a complementarity solve per sub-step, and the smooth one
 keeps the sub-step work fixed. Choose ``coulomb_velocity_rad_s`` so that the
@@ -46,6 +62,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -72,6 +89,9 @@ Matrix = NDArray[np.float64]
 
 MIN_SUBSTEPS = 4
 ZEROS_8 = (0.0,) * N_JOINTS
+#: A Heun step keeps PyBullet's velocity (a joint-limit constraint acted) when it is
+#: further than this (squared norm, (rad/s)²) from the unconstrained one.
+VELOCITY_MATCH_RAD2_S2 = 1e-20
 #: Tolerance on q0 outside the joint limits, rad.
 LIMIT_TOLERANCE_RAD = 1e-9
 
@@ -102,7 +122,7 @@ class PlantConfig:
     | field                          | unit      | default                 |
     |--------------------------------|-----------|-------------------------|
     | period_s                       | s         | 0.001 (paper's Ts)      |
-    | substeps                       | 1         | 4 (at least 4)          |
+    | substeps                       | 1         | 4 (≥ 4), fixed grid of ``step`` |
     | uncertainty_factor             | 1         | 1.06 (paper's +6 %)     |
     | payload_kg                     | kg        | (0, 0), left and right  |
     | viscous_friction_nm_s_per_rad  | N·m·s/rad | 0 on every joint (off)  |
@@ -299,10 +319,12 @@ class RobotModel:
 
 
 class DualArmPlant:
-    """The 8-joint plant, Gymnasium-like: ``reset`` then ``step`` per sub-step.
+    """The 8-joint plant, Gymnasium-like: ``reset`` then ``step`` per sub-step, or
+    ``advance_to`` per event-driven segment.
 
     ``step(torque_nm)`` advances ONE sub-step (``config.substep_s``) with the
-    joint torques held, and returns the true :class:`JointState`. The plant has
+    joint torques held, and returns the true :class:`JointState`; ``advance_to(t, τ)``
+    integrates to the exact time ``t`` (Heun, see the module doc). The plant has
     no random part: ``reset(seed)`` records the seed, and the same seed, start
     and torques give bit-identical states. ``reset`` rebuilds the world with the
     configured payloads; :meth:`attach_payload` / :meth:`release_payload` change
@@ -321,15 +343,19 @@ class DualArmPlant:
         self._viscous = np.array(self.config.viscous_friction_nm_s_per_rad, dtype=np.float64)
         self._coulomb = np.array(self.config.coulomb_friction_nm, dtype=np.float64)
         self._has_friction = bool(np.any(self._viscous) or np.any(self._coulomb))
+        self._zeros_list = list(ZEROS_8)
+        self._pybullet_dt_s = self.config.substep_s
         self.seed: int | None = None
-        self._substep_count = 0
-        self._state = self._reset_world(np.array(neutral_pose_rad()), np.zeros(N_JOINTS))
+        self._time_s = 0.0
+        self._state: JointState | None = None
+        self._reset_world(np.array(neutral_pose_rad()), np.zeros(N_JOINTS))
 
     # ------------------------------------------------------------------ world
     def _configure_world(self) -> None:
         """Time step, default motors off, damping zeroed (after every (re)load)."""
         client, body, joints = self._client, self.model.body_id, self.model.joint_indices
         p.setTimeStep(self.config.substep_s, physicsClientId=client)
+        self._pybullet_dt_s = self.config.substep_s
         p.setJointMotorControlArray(
             body, joints, p.VELOCITY_CONTROL, forces=list(ZEROS_8), physicsClientId=client
         )
@@ -339,13 +365,16 @@ class DualArmPlant:
                 physicsClientId=client,
             )
 
-    def _reset_world(self, q_rad: Vector, qd_rad_s: Vector) -> JointState:
+    def _reset_world(self, q_rad: Vector, qd_rad_s: Vector, qdd_rad_s2: Vector | None = None,
+                     ) -> None:
+        """Configure the (re)loaded world and put the joints at (q, q̇); time unchanged."""
         self._configure_world()
         for joint, q, qd in zip(self.model.joint_indices, q_rad, qd_rad_s, strict=True):
             p.resetJointState(
                 self.model.body_id, joint, float(q), float(qd), physicsClientId=self._client
             )
-        return JointState(self.time_s, q_rad.copy(), qd_rad_s.copy(), np.zeros(N_JOINTS))
+        qdd = np.zeros(N_JOINTS) if qdd_rad_s2 is None else qdd_rad_s2
+        self._commit(q_rad.copy(), qd_rad_s.copy(), qdd, self._time_s)
 
     def reset(self, seed: int | None = None, q0_rad: ArrayLike | None = None) -> JointState:
         """Rebuild the world at q0 (default: the neutral pose) at rest, t = 0."""
@@ -357,21 +386,33 @@ class DualArmPlant:
                     f"q0_rad[{j}] = {q} is outside the joint limits [{lower}, {upper}] rad"
                 )
         self.seed = seed
-        self._substep_count = 0
+        self._time_s = 0.0
         self.model.set_payload_kg(self.config.payload_kg)
-        self._state = self._reset_world(q0, np.zeros(N_JOINTS))
-        return self._state
+        self._reset_world(q0, np.zeros(N_JOINTS))
+        return self.state
 
     # ------------------------------------------------------------------ step
     @property
     def time_s(self) -> float:
         """Simulated time since reset, s."""
-        return self._substep_count * self.config.substep_s
+        return self._time_s
 
     @property
     def state(self) -> JointState:
-        """The last joint state."""
+        """The last joint state (built once per step, on demand; arrays not shared)."""
+        if self._state is None:
+            self._state = JointState(self._time_s, self._q, self._qd, self._qdd)
         return self._state
+
+    @property
+    def q_rad(self) -> Vector:
+        """Joint angles now, rad (read only: the plant replaces, never mutates, it)."""
+        return self._q
+
+    @property
+    def qd_rad_s(self) -> Vector:
+        """Joint velocities now, rad/s (read only, like :attr:`q_rad`)."""
+        return self._qd
 
     def friction_torque_nm(self, qd_rad_s: Vector) -> Vector:
         """Viscous −b·q̇ plus smooth Coulomb −f·tanh(q̇/v_c), N·m."""
@@ -380,34 +421,84 @@ class DualArmPlant:
         )
 
     def step(self, torque_nm: ArrayLike) -> JointState:
-        """Advance one sub-step with ``torque_nm`` (8 joint torques, N·m) held."""
+        """Advance one fixed sub-step (``config.substep_s``, semi-implicit Euler, PyBullet's
+        own step) with ``torque_nm`` (8 joint torques, N·m) held; the input is checked."""
         torque = _vector8("torque_nm", torque_nm)
-        state = self._state
-        q_list = state.q_rad.tolist()
-        body, client = self.model.body_id, self._client
         if self._has_friction:
-            torque = torque + self.friction_torque_nm(state.qd_rad_s)
-        mass = np.array(p.calculateMassMatrix(body, q_list, physicsClientId=client))
-        bias = np.array(
-            p.calculateInverseDynamics(
-                body, q_list, state.qd_rad_s.tolist(), list(ZEROS_8), physicsClientId=client
-            )
-        )
+            torque = torque + self.friction_torque_nm(self._qd)
+        h = self.config.substep_s
+        mass, bias = self._dynamics(self._q_list, self._qd_list)
         qdd = np.linalg.solve(mass + self._rotor_matrix_kgm2, torque - bias)
-        applied = torque - self._reflected_kgm2 * qdd
-        p.setJointMotorControlArray(
-            body, self.model.joint_indices, p.TORQUE_CONTROL, forces=applied.tolist(),
-            physicsClientId=client,
-        )
+        self._pybullet_step(h, torque - self._reflected_kgm2 * qdd)
+        q, qd = self._read_joints()
+        self._commit(q, qd, (qd - self._qd) / h, self._time_s + h)
+        return self.state
+
+    def advance_to(self, end_time_s: float, torque_nm: Vector, steps: int = 1) -> None:
+        """Integrate from now to ``end_time_s`` with ``torque_nm`` held: ``steps`` equal
+        Heun steps (see :data:`SEGMENT_SCHEME`). The hot path: the caller hands a
+        checked float64 (8,) torque (the drives' output); nothing is validated here."""
+        start_s = self._time_s
+        for i in range(1, steps + 1):
+            stop_s = end_time_s if i == steps else start_s + (end_time_s - start_s) * i / steps
+            h = stop_s - self._time_s
+            if h > 0.0:
+                self._heun_step(h, torque_nm, stop_s)
+
+    def _heun_step(self, h: float, torque: Vector, stop_s: float) -> None:
+        q0, v0 = self._q, self._qd
+        mass0, bias0 = self._dynamics(self._q_list, self._qd_list)
+        a0 = self._acceleration(mass0, bias0, torque, v0)
+        v_pred = v0 + h * a0
+        mass1, bias1 = self._dynamics((q0 + h * v0).tolist(), v_pred.tolist())
+        a_half = 0.25 * (a0 + self._acceleration(mass1, bias1, torque, v_pred))
+        # PyBullet steps v ← v + h·a, q ← q + h·v. Driven at a_mean/2 it lands on Heun's
+        # position q0 + h·(v0 + v1)/2; the velocity is then set to Heun's v1 = v0 + h·a_mean.
+        self._pybullet_step(h, mass0 @ a_half + bias0)
+        q, qd_half = self._read_joints()
+        qd = v0 + (2.0 * h) * a_half
+        off = qd_half - (v0 + h * a_half)
+        if float(off @ off) <= VELOCITY_MATCH_RAD2_S2:
+            p.resetJointStatesMultiDof(
+                self.model.body_id, self.model.joint_indices, q.reshape(N_JOINTS, 1).tolist(),
+                targetVelocities=qd.reshape(N_JOINTS, 1).tolist(), physicsClientId=self._client,
+            )
+        else:  # a joint-limit constraint acted in the step: PyBullet's state stands
+            qd = qd_half
+        self._commit(q, qd, (qd - v0) / h, stop_s)
+
+    def _acceleration(self, mass: Matrix, bias: Vector, torque: Vector, qd: Vector) -> Vector:
+        """q̈ = (M + D_r)⁻¹(τ + τ_friction(q̇) − h): the exact rotor-inertia solve."""
+        if self._has_friction:
+            torque = torque + self.friction_torque_nm(qd)
+        return cast(Vector, np.linalg.solve(mass + self._rotor_matrix_kgm2, torque - bias))
+
+    def _dynamics(self, q_list: list[float], qd_list: list[float]) -> tuple[Matrix, Vector]:
+        body, client = self.model.body_id, self._client
+        mass = np.array(p.calculateMassMatrix(body, q_list, physicsClientId=client))
+        bias = np.array(p.calculateInverseDynamics(body, q_list, qd_list, self._zeros_list,
+                                                   physicsClientId=client))
+        return mass, bias
+
+    def _pybullet_step(self, h: float, applied_nm: Vector) -> None:
+        client = self._client
+        if h != self._pybullet_dt_s:
+            p.setTimeStep(h, physicsClientId=client)
+            self._pybullet_dt_s = h
+        p.setJointMotorControlArray(self.model.body_id, self.model.joint_indices,
+                                    p.TORQUE_CONTROL, forces=applied_nm.tolist(),
+                                    physicsClientId=client)
         p.stepSimulation(physicsClientId=client)
-        joint_states = p.getJointStates(body, self.model.joint_indices, physicsClientId=client)
-        q = np.array([s[0] for s in joint_states])
-        qd = np.array([s[1] for s in joint_states])
-        self._substep_count += 1
-        self._state = JointState(
-            self.time_s, q, qd, (qd - state.qd_rad_s) / self.config.substep_s
-        )
-        return self._state
+
+    def _read_joints(self) -> tuple[Vector, Vector]:
+        states = p.getJointStates(self.model.body_id, self.model.joint_indices,
+                                  physicsClientId=self._client)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def _commit(self, q: Vector, qd: Vector, qdd: Vector, time_s: float) -> None:
+        self._q, self._qd, self._qdd, self._time_s = q, qd, qdd, time_s
+        self._q_list, self._qd_list = q.tolist(), qd.tolist()
+        self._state = None
 
     # --------------------------------------------------------------- payload
     @property
@@ -420,9 +511,9 @@ class DualArmPlant:
         _check_payload(arm, mass_kg)
         payload = list(self.model.payload_kg)
         payload[arm] = float(mass_kg)
-        state = self._state
+        state = self.state
         self.model.set_payload_kg((payload[0], payload[1]))
-        self._reset_world(state.q_rad, state.qd_rad_s)
+        self._reset_world(self._q, self._qd, self._qdd)
         self._state = state  # same state, same time: only the world was rebuilt
 
     def release_payload(self, arm: int) -> None:

@@ -1,4 +1,4 @@
-"""Per-tick telemetry of a run: one CSV row per control period, written as it goes.
+"""Per-tick telemetry of a run: one CSV row per control period, written in chunks.
 
 | column            | unit  | meaning                                              |
 |-------------------|-------|------------------------------------------------------|
@@ -42,32 +42,62 @@ def telemetry_columns(n_joints: int = N_JOINTS) -> list[str]:
 
 
 class TelemetryWriter:
-    """Streams telemetry rows to CSV; flushes every ``flush_every`` rows and on close."""
+    """Telemetry rows into a preallocated chunk, formatted and written every ``flush_every``
+    rows and on close (every stop path of a run closes it).
 
-    def __init__(self, path: Path, n_joints: int = N_JOINTS, flush_every: int = 100) -> None:
+    The file is byte for byte what writing each row as it comes would give (``csv``'s
+    ``\r\n`` rows of ``repr`` floats and ``str`` integers); a killed process loses at
+    most the rows since the last flush. The scalars are :data:`SCALARS_AFTER`: the
+    first (``latency_s``) a float, the others integers.
+    """
+
+    def __init__(self, path: Path, n_joints: int = N_JOINTS, flush_every: int = 256) -> None:
+        if flush_every < 1:
+            raise ValueError(f"flush_every must be >= 1, got {flush_every}")
         self.path = path
         self.n_joints = n_joints
         self._file: IO[str] = path.open("w", newline="")
-        self._writer = csv.writer(self._file)
-        self._writer.writerow(telemetry_columns(n_joints))
+        csv.writer(self._file).writerow(telemetry_columns(n_joints))
+        self._file.flush()
         self._flush_every = flush_every
+        width = len(PER_JOINT) * n_joints
+        self._floats = np.empty((flush_every, 2 + width))  # t_s, per joint, latency_s
+        self._ints = np.empty((flush_every, len(SCALARS_AFTER)), dtype=np.int64)  # tick, flags
+        self._per_joint_end = 1 + width
+        self._buffered = 0
         self.rows = 0
 
     def write(self, tick: int, t_s: float, per_joint: Sequence[NDArray[np.float64]],
               scalars: Sequence[float]) -> None:
         """One row: ``per_joint`` arrays in :data:`PER_JOINT` order, then the scalars."""
-        # the bytes csv.writer wrote from [tick, repr(t), repr(v) ...], in one join
-        values = np.concatenate(per_joint).astype(float).tolist()
-        tail = ",".join(repr(float(v)) if isinstance(v, float) else str(v) for v in scalars)
-        self._file.write(f"{tick},{float(t_s)!r},{','.join(map(repr, values))},{tail}\r\n")
+        i = self._buffered
+        floats = self._floats[i]
+        floats[0] = t_s
+        np.concatenate(per_joint, out=floats[1:self._per_joint_end])
+        floats[-1] = scalars[0]
+        ints = self._ints[i]
+        ints[0] = tick
+        ints[1:] = scalars[1:]
+        self._buffered = i + 1
         self.rows += 1
-        if self.rows % self._flush_every == 0:
+        if self._buffered == self._flush_every:
+            self.flush()
+
+    def flush(self) -> None:
+        """Format the buffered rows and write them to disk."""
+        if self._buffered and not self._file.closed:
+            floats = self._floats[:self._buffered].tolist()
+            ints = self._ints[:self._buffered].tolist()
+            lines = [f"{i[0]},{','.join(map(repr, f))},{','.join(map(str, i[1:]))}\r\n"
+                     for f, i in zip(floats, ints, strict=True)]
+            self._file.write("".join(lines))
             self._file.flush()
+        self._buffered = 0
 
     def close(self) -> None:
         """Flush and close (idempotent)."""
         if not self._file.closed:
-            self._file.flush()
+            self.flush()
             self._file.close()
 
     def __enter__(self) -> TelemetryWriter:

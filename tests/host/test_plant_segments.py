@@ -1,0 +1,92 @@
+"""The event-driven plant: Heun segments to an exact end time (``DualArmPlant.advance_to``)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from dualarm_hil.dsp_target.controller import make_controller
+from dualarm_hil.host.plant import DualArmPlant, PlantConfig
+from dualarm_hil.host.plant_accuracy import LoopSetup, scheme_errors_rad
+from dualarm_hil.protocol.parameters import N_JOINTS, joint_limits_rad, neutral_pose_rad
+
+NEUTRAL = np.array(neutral_pose_rad())
+
+
+@pytest.fixture(scope="module")
+def plant() -> Iterator[DualArmPlant]:
+    with DualArmPlant(PlantConfig(payload_kg=(4.0, 4.0))) as built:
+        yield built
+
+
+def _fall(plant: DualArmPlant, duration_s: float, steps: int) -> np.ndarray:
+    """Unpowered fall from the neutral pose, ``steps`` Heun steps over ``duration_s``."""
+    plant.reset()
+    for i in range(1, steps + 1):
+        plant.advance_to(duration_s * i / steps, np.zeros(N_JOINTS))
+    return plant.q_rad.copy()
+
+
+def test_a_segment_ends_exactly_at_its_end_time(plant: DualArmPlant) -> None:
+    plant.reset()
+    plant.advance_to(0.83e-3, np.zeros(N_JOINTS))
+    assert plant.time_s == 0.83e-3 and plant.state.t_s == 0.83e-3
+    plant.advance_to(1e-3, np.zeros(N_JOINTS), steps=3)
+    assert plant.time_s == 1e-3
+    assert plant.q_rad[1] > NEUTRAL[1]  # it fell
+
+
+def test_heun_is_second_order(plant: DualArmPlant) -> None:
+    """Error against a fine reference falls ~4× per halved step (Euler's would fall 2×)."""
+    reference = _fall(plant, 0.05, 800)
+    errors = [np.abs(_fall(plant, 0.05, steps) - reference).max() for steps in (25, 50, 100)]
+    ratios = [errors[0] / errors[1], errors[1] / errors[2]]
+    assert all(3.2 < ratio < 5.0 for ratio in ratios), (errors, ratios)
+
+
+def test_a_segment_keeps_the_exact_rotor_inertia() -> None:
+    """At rest, without gravity, q̈ of a tiny segment is (M + D_r)⁻¹ τ to rounding."""
+    with DualArmPlant(PlantConfig(gravity=False)) as weightless:
+        torque = np.array([1.0, 1.0, 0.5, 0.02, -1.0, -1.0, -0.5, -0.02])
+        inertia = weightless.mass_matrix(NEUTRAL) + np.diag(weightless.reflected_inertia_kgm2)
+        weightless.advance_to(1e-7, torque)
+        expected = np.linalg.solve(inertia, torque)
+        assert np.abs(weightless.state.qdd_rad_s2 - expected).max() < 1e-6 * np.abs(expected).max()
+        # without the rotor term q̈ would differ by far more than that bound
+        assert np.abs(np.linalg.solve(weightless.mass_matrix(NEUTRAL), torque) - expected).max() > (
+            0.05 * np.abs(expected).max())
+
+
+def test_segments_stop_at_the_joint_limit(plant: DualArmPlant) -> None:
+    upper_q2_rad = joint_limits_rad(1)[1]
+    plant.reset()
+    peak_q2_rad = 0.0
+    for k in range(1, 1001):  # 1 s of free fall in 1 ms segments
+        plant.advance_to(k * 1e-3, np.zeros(N_JOINTS))
+        peak_q2_rad = max(peak_q2_rad, plant.q_rad[1])
+    assert upper_q2_rad - 0.05 < peak_q2_rad < upper_q2_rad + 0.02
+
+
+def test_same_segments_give_bit_identical_states(plant: DualArmPlant) -> None:
+    def run() -> np.ndarray:
+        plant.reset()
+        rng = np.random.default_rng(5)
+        rows = []
+        for k in range(100):
+            torque = plant.gravity_torque_nm(plant.q_rad) + rng.normal(0.0, 2.0, N_JOINTS)
+            plant.advance_to((k + 0.37) * 1e-3, torque)
+            plant.advance_to((k + 1) * 1e-3, -torque)
+            rows.append(np.concatenate([plant.q_rad, plant.qd_rad_s]))
+        return np.array(rows)
+
+    assert np.array_equal(run(), run())
+
+
+def test_segments_at_the_arrival_err_less_than_the_fixed_grid() -> None:
+    """Same closed loop (adaptive law, 4 kg, +6 %), 0.3 s, against a ≥ 40-step reference."""
+    errors = scheme_errors_rad(lambda: make_controller("adaptive", "tuned"),
+                               LoopSetup(duration_s=0.3))
+    assert errors["segments"] <= errors["grid"]
+    assert errors["segments"] < 2e-5
