@@ -1,4 +1,4 @@
-"""The two clocks of the bench.
+"""The two clocks of the bench, and everything that differs between them.
 
 * :class:`VirtualClock` (lock-step): simulated time advances only when the exchange
   of a tick is complete. The arrival time of COMMAND(k) is modelled: the end of
@@ -8,62 +8,168 @@
 * :class:`WallClock` (real time): SYNC(k) goes out at t0 + k·Ts on a drift-free
   schedule (sleep, then spin the last stretch); arrival is measured from t_k.
 
-Both hand the host a :class:`ReplyWindow` per period: how long to wait for the
-target's reply, and the offset of a reception from t_k.
+A clock decides how the host waits for replies, what time a reception gets, how
+periods are paced, how a run starts (warm-up) and which helpers it needs (the
+target's SYNC timeout, babbling-node processes). The host loop asks; it never
+checks which clock it has.
 """
 
 from __future__ import annotations
 
-import math
+import contextlib
+import gc
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, ClassVar, Protocol
 
 if TYPE_CHECKING:
+    import can
+
     from dualarm_hil.host.faults import Fault
+    from dualarm_hil.host.hostloop import TickRecord
     from dualarm_hil.host.linktiming import LinkTiming
+    from dualarm_hil.host.target_proc import Babbler
 
 #: How long the virtual clock waits for a reply before calling it missing (wall s).
 VIRTUAL_REPLY_TIMEOUT_S = 1.0
+#: The target's SYNC timeout under the virtual clock (wall s): a lock-step host may be
+#: slow (a loaded or emulated machine), and the timeout must not fire between two ticks.
+VIRTUAL_TARGET_SYNC_TIMEOUT_S = 30.0
 #: The wall clock stops waiting for a reply this long before the next SYNC, to step the plant.
 WALL_PLANT_MARGIN_S = 0.25e-3
 #: The wall clock sleeps until this long before a deadline, then spins.
 WALL_SPIN_S = 0.4e-3
+#: Longest single wait on the bus (s), so the loop re-checks its conditions.
+RECV_SLICE_S = 0.05
 
 
-class ReplyWindow(Protocol):
-    """The time a host waits for the replies of one tick."""
+class Exchange(Protocol):
+    """What a clock may ask of the host (see :class:`host.hostloop.Host`)."""
 
-    def remaining_s(self) -> float | None:
-        """Seconds left to wait (None: the window is closed)."""
+    @property
+    def bus(self) -> can.BusABC: ...
+    @property
+    def period_s(self) -> float: ...
+    def deliver_until(self, limit_s: float) -> None: ...
+    def next_downlink_due_s(self) -> float | None: ...
+    def awaiting_replies(self) -> bool: ...
+    def waiting_pointless(self) -> bool: ...
+    def earliest_awaited_sync_end_s(self) -> float | None: ...
+    def substeps_starting_before(self, t_k_s: float, limit_s: float) -> int: ...
+    def receive_measured(self, msg: can.Message, now_s: float, tick: int,
+                         record: TickRecord) -> None: ...
+    def receive_modelled(self, msg: can.Message, tick: int, record: TickRecord,
+                         model: VirtualClock) -> None: ...
+    def warm_up(self) -> int: ...
 
 
 class Clock(Protocol):
-    """What the host asks of a clock."""
+    """What the host and the run ask of a clock."""
 
     name: str
     overruns: int  # periods the host began more than one period after their time
+    #: Frames sent to a stopped (SIGSTOP) target are lost rather than buffered.
+    drops_frames_to_stalled_target: ClassVar[bool]
+
+    def target_options(self) -> list[str]:
+        """Extra ``dualarm-hil target`` options this clock needs."""
+
+    def babble_processes(self, bus_text: str) -> Babbler | None:
+        """Processes for babble faults (None: babble is modelled on the wire)."""
+
+    def warm_up(self, host: Exchange) -> None:
+        """Before the first period (after ARM)."""
+
+    def pacing(self) -> AbstractContextManager[None]:
+        """Context of the run's loop (wall: no garbage collection)."""
 
     def begin_period(self, tick: int) -> None:
         """Wall: wait for t_k. Virtual: nothing."""
 
-    def reply_window(self, tick: int) -> ReplyWindow:
-        """How long to wait for the replies of the tick."""
-
-    def now_s(self) -> float:
-        """Simulated time now (wall: time since t0; virtual: undefined, not used)."""
-
-    def host_frame_ends_s(self, timing: LinkTiming, babblers: Sequence[Fault],
-                          t_k_s: float) -> list[float]:
+    def host_frame_ends_s(self, babblers: Sequence[Fault], t_k_s: float) -> list[float]:
         """Due time of SENSOR, REF_A, REF_B, SYNC from t_k (end of each on the bus)."""
 
-    def command_arrival_s(self, timing: LinkTiming, sync_end_s: float, compute_s: float,
-                          babblers: Sequence[Fault]) -> float:
-        """Virtual: modelled arrival (simulated s) of the COMMAND answering a SYNC."""
+    def before_replies(self, host: Exchange, t_k_s: float) -> int:
+        """Deliver what goes out before the replies; the sub-steps to step meanwhile."""
+
+    def collect_replies(self, host: Exchange, tick: int, record: TickRecord) -> None:
+        """Take the target's frames of this period into ``record``."""
 
     def log_time(self, sim_time_s: float) -> float:
         """Time stamp of a frame in the bus log."""
+
+
+@dataclass
+class VirtualClock:
+    """Lock-step clock with modelled arrival times (see :mod:`host.linktiming`).
+
+    | field            | unit | meaning                                          |
+    |------------------|------|--------------------------------------------------|
+    | timing           | —    | the wire timing of a period's frames             |
+    | reply_timeout_s  | s    | wall time to wait for a reply before "missing"   |
+    """
+
+    timing: LinkTiming
+    reply_timeout_s: float = VIRTUAL_REPLY_TIMEOUT_S
+    name: str = "virtual"
+    overruns: int = 0  # lock-step never runs behind a schedule
+    # A frozen DSP reads nothing; buffered frames would be answered out of lock-step.
+    drops_frames_to_stalled_target: ClassVar[bool] = True
+
+    def target_options(self) -> list[str]:
+        return ["--sync-timeout-s", repr(VIRTUAL_TARGET_SYNC_TIMEOUT_S)]
+
+    def babble_processes(self, bus_text: str) -> Babbler | None:
+        return None
+
+    def warm_up(self, host: Exchange) -> None:
+        return None
+
+    def pacing(self) -> AbstractContextManager[None]:
+        return contextlib.nullcontext()
+
+    def begin_period(self, tick: int) -> None:
+        return None
+
+    def host_frame_ends_s(self, babblers: Sequence[Fault], t_k_s: float) -> list[float]:
+        return self.timing.host_frame_ends_s(babblers, t_k_s)
+
+    def before_replies(self, host: Exchange, t_k_s: float) -> int:
+        """Every host frame of the period goes out; then step the sub-steps that start
+        before any reply can take effect (its SYNC's end + COMMAND's wire time; compute
+        time, babble and fault delays only add to it), in parallel with the target."""
+        host.deliver_until(t_k_s + host.period_s)
+        earliest_s = host.earliest_awaited_sync_end_s()
+        if earliest_s is None:
+            return 0
+        return host.substeps_starting_before(t_k_s, earliest_s + self.timing.command_wire_s)
+
+    def collect_replies(self, host: Exchange, tick: int, record: TickRecord) -> None:
+        """Wait until every awaited SYNC(j) has had its real COMMAND(j) and STATUS(j),
+        whatever the fault layer then makes of them."""
+        deadline = time.perf_counter() + self.reply_timeout_s
+        while host.awaiting_replies() and not host.waiting_pointless():
+            left_s = deadline - time.perf_counter()
+            if left_s <= 0:
+                break
+            msg = host.bus.recv(min(left_s, RECV_SLICE_S))
+            if msg is not None:
+                host.receive_modelled(msg, tick, record, self)
+
+    def command_arrival_s(self, sync_end_s: float, compute_s: float,
+                          babblers: Sequence[Fault]) -> float:
+        """Modelled arrival (simulated s) of the COMMAND answering a SYNC."""
+        return self.timing.command_end_s(sync_end_s + compute_s, babblers)
+
+    @property
+    def status_wire_s(self) -> float:
+        """STATUS ends this long after COMMAND (they are queued together)."""
+        return self.timing.status_wire_s
+
+    def log_time(self, sim_time_s: float) -> float:
+        return sim_time_s
 
 
 @dataclass
@@ -76,52 +182,40 @@ class _WallDeadline:
 
 
 @dataclass
-class VirtualClock:
-    """Lock-step clock with modelled arrival times (see :mod:`host.linktiming`).
-
-    | field            | unit | meaning                                          |
-    |------------------|------|--------------------------------------------------|
-    | reply_timeout_s  | s    | wall time to wait for a reply before "missing"   |
-    """
-
-    reply_timeout_s: float = VIRTUAL_REPLY_TIMEOUT_S
-    name: str = "virtual"
-    overruns: int = 0  # lock-step never runs behind a schedule
-
-    def begin_period(self, tick: int) -> None:
-        return None
-
-    def reply_window(self, tick: int) -> ReplyWindow:
-        return _WallDeadline(time.perf_counter() + self.reply_timeout_s)
-
-    def now_s(self) -> float:
-        return math.nan
-
-    def host_frame_ends_s(self, timing: LinkTiming, babblers: Sequence[Fault],
-                          t_k_s: float) -> list[float]:
-        return timing.host_frame_ends_s(babblers, t_k_s)
-
-    def command_arrival_s(self, timing: LinkTiming, sync_end_s: float, compute_s: float,
-                          babblers: Sequence[Fault]) -> float:
-        return timing.command_end_s(sync_end_s + compute_s, babblers)
-
-    def log_time(self, sim_time_s: float) -> float:
-        return sim_time_s
-
-
-@dataclass
 class WallClock:
     """Real-time clock: SYNC(k) paced at t0 + k·Ts, arrival measured.
 
     Simulated time is wall time since t0, so fault delays and windows act in real time.
     """
 
-    period_s: float
+    timing: LinkTiming
     frame_count: int = 4
     name: str = "wall"
     _t0: float = 0.0
     _epoch0: float = 0.0
     overruns: int = 0
+    # The bus buffers frames for a stopped process; it reads them when it resumes.
+    drops_frames_to_stalled_target: ClassVar[bool] = False
+
+    @property
+    def period_s(self) -> float:
+        """The control period Ts."""
+        return self.timing.config.period_s
+
+    def target_options(self) -> list[str]:
+        return []
+
+    def babble_processes(self, bus_text: str) -> Babbler | None:
+        from dualarm_hil.host.target_proc import Babbler
+
+        return Babbler(bus_text)
+
+    def warm_up(self, host: Exchange) -> None:
+        """Untimed exchanges, then a fresh ARM (see :meth:`Host.warm_up`)."""
+        host.warm_up()
+
+    def pacing(self) -> AbstractContextManager[None]:
+        return _no_gc()
 
     def start(self) -> None:
         """Fix t0: tick k goes out at t0 + k·Ts."""
@@ -136,22 +230,70 @@ class WallClock:
             self.overruns += 1
         _sleep_until(t_k)
 
-    def reply_window(self, tick: int) -> ReplyWindow:
-        return _WallDeadline(self._t0 + (tick + 1) * self.period_s - WALL_PLANT_MARGIN_S)
-
     def now_s(self) -> float:
+        """Simulated time now: wall time since t0."""
         return time.perf_counter() - self._t0
 
-    def host_frame_ends_s(self, timing: LinkTiming, babblers: Sequence[Fault],
-                          t_k_s: float) -> list[float]:
+    def host_frame_ends_s(self, babblers: Sequence[Fault], t_k_s: float) -> list[float]:
         return [0.0] * self.frame_count
 
-    def command_arrival_s(self, timing: LinkTiming, sync_end_s: float, compute_s: float,
-                          babblers: Sequence[Fault]) -> float:
-        raise NotImplementedError("the wall clock measures arrival times")
+    def before_replies(self, host: Exchange, t_k_s: float) -> int:
+        return 0  # frames go out as their time comes, while the replies are taken
+
+    def collect_replies(self, host: Exchange, tick: int, record: TickRecord) -> None:
+        """Take what arrives until the window closes (shortly before SYNC(k+1)),
+        delivering delayed downlink frames as their time comes; stop as soon as
+        COMMAND(k) is in and nothing of this period is left to send."""
+        window = _WallDeadline(self._t0 + (tick + 1) * self.period_s - WALL_PLANT_MARGIN_S)
+        period_end_s = (tick + 1) * self.period_s
+        while True:
+            host.deliver_until(self.now_s())
+            due_s = host.next_downlink_due_s()
+            if not record.missing and not (due_s is not None and due_s < period_end_s):
+                break  # COMMAND(k) is in: step the plant now, not at the window's end
+            left_s = window.remaining_s()
+            if left_s is None:
+                self._drain(host, tick, record)  # behind schedule: take what is there
+                break
+            wait_s = min(left_s, RECV_SLICE_S)
+            if due_s is not None:
+                wait_s = min(wait_s, max(0.0, due_s - self.now_s()))
+            msg = host.bus.recv(wait_s)
+            if msg is not None:
+                host.receive_measured(msg, self.now_s(), tick, record)
+
+    def _drain(self, host: Exchange, tick: int, record: TickRecord) -> None:
+        """Take every frame already received, without waiting."""
+        while (msg := host.bus.recv(0.0)) is not None:
+            host.receive_measured(msg, self.now_s(), tick, record)
 
     def log_time(self, sim_time_s: float) -> float:
         return self._epoch0 + time.perf_counter()
+
+
+#: The clocks by name (``clock`` key of a run configuration).
+CLOCKS: dict[str, type[VirtualClock] | type[WallClock]] = {
+    "virtual": VirtualClock, "wall": WallClock,
+}
+CLOCK_NAMES = tuple(CLOCKS)
+
+
+def make_clock(name: str, timing: LinkTiming) -> Clock:
+    """The clock called ``name`` for a bus with ``timing``."""
+    return CLOCKS[name](timing)
+
+
+@contextlib.contextmanager
+def _no_gc() -> Iterator[None]:
+    """Keep the garbage collector out of a real-time loop (objects so far are frozen)."""
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+        gc.unfreeze()
 
 
 def _sleep_until(deadline: float) -> None:
@@ -161,3 +303,4 @@ def _sleep_until(deadline: float) -> None:
         time.sleep(left - WALL_SPIN_S)
     while time.perf_counter() < deadline:
         pass
+

@@ -39,10 +39,9 @@ from numpy.typing import NDArray
 
 from dualarm_hil.host.actuation import Brakes, CommandSchedule, PendingCommand, is_late
 from dualarm_hil.host.buslog import BusLog
-from dualarm_hil.host.clocks import Clock
+from dualarm_hil.host.clocks import Clock, VirtualClock
 from dualarm_hil.host.drives import REDUCTION, Drive
 from dualarm_hil.host.faults import Action, FaultInjector
-from dualarm_hil.host.linktiming import LinkTiming
 from dualarm_hil.host.rundir import ErrorStats
 from dualarm_hil.host.telemetry import TelemetryWriter
 from dualarm_hil.host.trajectories import Reference, Trajectory, smoothstep
@@ -127,50 +126,74 @@ class _Reentry:
     q_start_rad: Vector
 
 
-class Host:
-    """One host: handed its plant, drive, resolvers, trajectory, bus, clock and faults."""
+@dataclass
+class Machine:
+    """The simulated robot the host runs: plant, drives and resolvers."""
 
-    def __init__(
-        self,
-        *,
-        plant: DualArmPlant,
-        drive: Drive,
-        resolvers: Any,
-        trajectory: Trajectory,
-        bus: can.BusABC,
-        clock: Clock,
-        timing: LinkTiming,
-        period_s: float,
-        substeps: int,
-        drive_mode: DriveMode,
-        controller: Controller,
-        watchdog_periods: int,
-        faults: FaultInjector | None = None,
-        recovery: Recovery | None = None,
-        telemetry: TelemetryWriter | None = None,
-        bus_log: BusLog | None = None,
-        target: TargetControl | None = None,
-        babbler: Callable[[Any, bool], None] | None = None,
-    ) -> None:
-        self.plant = plant
-        self.drive = drive
-        self.resolvers = resolvers
-        self.trajectory = trajectory
-        self.bus = bus
+    plant: DualArmPlant
+    drive: Drive
+    resolvers: Any
+
+
+@dataclass
+class ControlPlan:
+    """What the host asks of the target: the trajectory, period, control law, drive
+    mode, and the safe-state rules (watchdog, recovery)."""
+
+    trajectory: Trajectory
+    period_s: float
+    controller: Controller
+    drive_mode: DriveMode
+    watchdog_periods: int = 3
+    recovery: Recovery = field(default_factory=Recovery)
+
+
+@dataclass
+class FaultLayer:
+    """The fault injector and what its faults act on (the target process, babblers)."""
+
+    injector: FaultInjector = field(default_factory=lambda: FaultInjector([]))
+    target: TargetControl | None = None
+    babbler: Callable[[Any, bool], None] | None = None
+
+
+@dataclass
+class Recorder:
+    """Where a run's periods and frames are written (None: not recorded)."""
+
+    telemetry: TelemetryWriter | None = None
+    bus_log: BusLog | None = None
+
+    def close(self) -> None:
+        """Flush and close both logs."""
+        for log in (self.telemetry, self.bus_log):
+            if log is not None:
+                log.close()
+
+
+class Host:
+    """One host: handed its machine, bus, clock, control plan, fault layer and recorder."""
+
+    def __init__(self, machine: Machine, bus: can.BusABC, clock: Clock, plan: ControlPlan,
+                 faults: FaultLayer | None = None, recorder: Recorder | None = None) -> None:
+        faults = faults or FaultLayer()
+        self.recorder = recorder or Recorder()
+        self.plant, self.drive, self.resolvers = machine.plant, machine.drive, machine.resolvers
+        self.trajectory = plan.trajectory
+        self._bus = bus
         self.clock = clock
-        self.timing = timing
-        self.period_s = period_s
-        self.substeps = substeps
-        self.substep_s = period_s / substeps
-        self.drive_mode = drive_mode
-        self.controller = controller
-        self.watchdog = Watchdog(watchdog_periods)
-        self.faults = faults or FaultInjector([])
-        self.recovery = recovery or Recovery()
-        self.telemetry = telemetry
-        self.bus_log = bus_log
-        self.target = target
-        self.babbler = babbler
+        self._period_s = plan.period_s
+        self.substeps = self.plant.config.substeps
+        self.substep_s = plan.period_s / self.substeps
+        self.drive_mode = plan.drive_mode
+        self.controller = plan.controller
+        self.watchdog = Watchdog(plan.watchdog_periods)
+        self.recovery = plan.recovery
+        self.faults = faults.injector
+        self.target = faults.target
+        self.babbler = faults.babbler
+        self.telemetry = self.recorder.telemetry
+        self.bus_log = self.recorder.bus_log
         self.counters = HostCounters()
         self.stats = ErrorStats(N_JOINTS)
         self.schedule = CommandSchedule(N_JOINTS)
@@ -193,12 +216,23 @@ class Host:
         self._missing_in_streak = False
         self._idle_state: TargetState | None = None
 
+    @property
+    def bus(self) -> can.BusABC:
+        """The bus to the target."""
+        return self._bus
+
+    @property
+    def period_s(self) -> float:
+        """The control period Ts."""
+        return self._period_s
+
     # ------------------------------------------------------------------ target
     def target_alive(self) -> bool:
         """True while the target process runs (always, for a target started by hand)."""
         return self.target is None or self.target.alive()
 
-    def _waiting_pointless(self) -> bool:
+    def waiting_pointless(self) -> bool:
+        """No reply can come: the target is stopped or dead."""
         return self._paused or not self.target_alive()
 
     def arm_target(self, timeout_s: float = 15.0, reset_adaptation: bool = True) -> None:
@@ -276,11 +310,11 @@ class Host:
         heapq.heappush(self._downlink, (due_s + verdict.delay_s, next(self._order),
                                         verdict.message, verdict.corrupted))
 
-    def _deliver_until(self, limit_s: float) -> None:
+    def deliver_until(self, limit_s: float) -> None:
         """Put every queued frame due before ``limit_s`` on the bus, in due order."""
         while self._downlink and self._downlink[0][0] < limit_s:
             due_s, _, msg, corrupted = heapq.heappop(self._downlink)
-            if self._paused and self.clock.name == "virtual":
+            if self._paused and self.clock.drops_frames_to_stalled_target:
                 self.counters.stall_dropped_frames += 1  # a frozen DSP reads nothing
                 continue
             self._put_on_bus(msg, due_s)
@@ -317,72 +351,58 @@ class Host:
                   *codec.encode_references(tick, ref.q_rad.tolist(), ref.qd_rad_s.tolist(),
                                            ref.qdd_rad_s2.tolist()),
                   codec.encode_sync(tick)]
-        ends_s = self.clock.host_frame_ends_s(self.timing, self.faults.babblers(t_k), t_k)
+        ends_s = self.clock.host_frame_ends_s(self.faults.babblers(t_k), t_k)
         for encoded, end_s in zip(frames, ends_s, strict=True):
             self._queue_down(encoded, t_k + end_s)
 
     # ------------------------------------------------------------------ replies
-    def _collect_replies(self, tick: int) -> TickRecord:
-        """Take the target's frames of this period; the record of COMMAND(k).
+    def next_downlink_due_s(self) -> float | None:
+        """Due time of the next queued host frame (None: nothing queued)."""
+        return self._downlink[0][0] if self._downlink else None
 
-        Virtual clock: wait (lock-step) until every awaited SYNC(j) has had its real
-        COMMAND(j) and STATUS(j), whatever the fault layer then makes of them.
-        Wall clock: take what arrives until the window closes, delivering delayed
-        downlink frames as their time comes.
-        """
+    def awaiting_replies(self) -> bool:
+        """A delivered SYNC still awaits its COMMAND and STATUS."""
+        return bool(self._awaiting)
+
+    def earliest_awaited_sync_end_s(self) -> float | None:
+        """End of the earliest SYNC awaiting replies; None also while braked (a reply may
+        release the brakes, which acts on every sub-step of the period)."""
+        if self.watchdog.tripped or not self._awaiting:
+            return None
+        return min(self._awaiting.values())
+
+    def substeps_starting_before(self, t_k_s: float, limit_s: float) -> int:
+        """Sub-steps of the period from t_k that start before ``limit_s``."""
+        early = 0
+        while early < self.substeps and t_k_s + early * self.substep_s < limit_s:
+            early += 1
+        return early
+
+    def _collect_replies(self, tick: int) -> TickRecord:
+        """The target's frames of this period (as the clock takes them); COMMAND(k)'s record."""
         record = TickRecord()
-        window = self.clock.reply_window(tick)
-        while True:
-            if self.clock.name == "wall":
-                self._deliver_until(self.clock.now_s())
-                if not record.missing and not self._downlink_due_before_window(tick):
-                    break  # COMMAND(k) is in: step the plant now, not at the window's end
-            elif not self._awaiting or self._waiting_pointless():
-                break
-            timeout_s = window.remaining_s()
-            if timeout_s is None:
-                if self.clock.name == "wall":
-                    self._drain(tick, record)  # behind schedule: take what is there
-                break
-            msg = self.bus.recv(min(timeout_s, self._next_due_wait_s()))
-            if msg is None:
-                continue
-            self._receive(msg, tick, record)
+        self.clock.collect_replies(self, tick, record)
         self._awaiting.clear()
         self._replies.clear()
         return record
 
-    def _downlink_due_before_window(self, tick: int) -> bool:
-        """Wall clock: a delayed host frame is still to go out in this period."""
-        return bool(self._downlink) and self._downlink[0][0] < (tick + 1) * self.period_s
-
-    def _drain(self, tick: int, record: TickRecord) -> None:
-        """Take every frame already received, without waiting."""
-        while (msg := self.bus.recv(0.0)) is not None:
-            self._receive(msg, tick, record)
-
-    def _next_due_wait_s(self) -> float:
-        if self.clock.name != "wall" or not self._downlink:
-            return 0.05
-        return min(0.05, max(0.0, self._downlink[0][0] - self.clock.now_s()))
-
-    def _receive(self, msg: can.Message, tick: int, record: TickRecord) -> None:
-        """One real frame from the bus: fault layer, decode, then use what the host sees."""
-        if self.clock.name == "wall":
-            now_s = self.clock.now_s()
-            verdict = self.faults.frame("up", msg, now_s)
-            if verdict.message is None:
-                return
-            self._log(verdict.message, now_s + verdict.delay_s)
-            frame = self._decode(verdict.message)
-            if isinstance(frame, StatusFrame):
-                self._note_status(frame)
-            elif isinstance(frame, CommandFrame):
-                self._accept_command(frame, now_s + verdict.delay_s, tick, record)
+    def receive_measured(self, msg: can.Message, now_s: float, tick: int,
+                         record: TickRecord) -> None:
+        """One real frame received at ``now_s``: fault layer, decode, use it."""
+        verdict = self.faults.frame("up", msg, now_s)
+        if verdict.message is None:
             return
-        self._receive_lockstep(msg, tick, record)
+        self._log(verdict.message, now_s + verdict.delay_s)
+        frame = self._decode(verdict.message)
+        if isinstance(frame, StatusFrame):
+            self._note_status(frame)
+        elif isinstance(frame, CommandFrame):
+            self._accept_command(frame, now_s + verdict.delay_s, tick, record)
 
-    def _receive_lockstep(self, msg: can.Message, tick: int, record: TickRecord) -> None:
+    def receive_modelled(self, msg: can.Message, tick: int, record: TickRecord,
+                         model: VirtualClock) -> None:
+        """One real frame in lock-step: COMMAND and STATUS of an awaited SYNC are paired
+        and given their modelled arrival; anything else is logged at t_k and counted."""
         real_tick = _reply_tick(msg)
         if real_tick is None or real_tick not in self._awaiting:
             self._log(msg, tick * self.period_s)  # heartbeat, foreign or garbage: on the bus too
@@ -393,11 +413,11 @@ class Host:
         pair = self._replies.setdefault(real_tick, {})
         pair[msg.arbitration_id] = msg
         if len(pair) == 2:
-            self._resolve_pair(real_tick, pair, tick, record)
+            self._resolve_pair(real_tick, pair, tick, record, model)
 
     def _resolve_pair(self, j: int, pair: dict[int, can.Message], tick: int,
-                      record: TickRecord) -> None:
-        """Virtual clock: COMMAND(j) and STATUS(j) are in; give COMMAND its modelled arrival."""
+                      record: TickRecord, model: VirtualClock) -> None:
+        """COMMAND(j) and STATUS(j) are in; give COMMAND its modelled arrival."""
         sync_end_s = self._awaiting.pop(j)
         status_msg, command_msg = pair[codec.STATUS_ID], pair[codec.COMMAND_ID]
         status_verdict = self.faults.frame("up", status_msg, sync_end_s)
@@ -406,15 +426,15 @@ class Host:
         if isinstance(status, StatusFrame):
             self._note_status(status)
             cycles = self._last_cycles = status.dsp_cycles
-        arrival_s = self.clock.command_arrival_s(self.timing, sync_end_s, cycles * DSP_CYCLE_S,
-                                                 self.faults.babblers(sync_end_s))
+        arrival_s = model.command_arrival_s(sync_end_s, cycles * DSP_CYCLE_S,
+                                            self.faults.babblers(sync_end_s))
         verdict = self.faults.frame("up", command_msg, arrival_s)
         if verdict.message is None:
             return
         arrival_s += verdict.delay_s
         self._log(verdict.message, arrival_s)
         if status_verdict.message is not None:
-            self._log(status_verdict.message, arrival_s + self.timing.status_wire_s)
+            self._log(status_verdict.message, arrival_s + model.status_wire_s)
         command = self._decode(verdict.message)
         if isinstance(command, CommandFrame):
             state = status.state if isinstance(status, StatusFrame) else None
@@ -465,12 +485,7 @@ class Host:
         ref = self._reference(t_k)
         self._queue_tick_frames(tick, counts, ref)
         self.clock.begin_period(tick)  # wall: the frames are ready when t_k comes
-        early = 0
-        if self.clock.name == "virtual":
-            self._deliver_until(t_k + self.period_s)
-            # Lock-step: step the sub-steps that start before any reply of this period can
-            # take effect while the target computes (same result, in parallel with it).
-            early = self._substeps_before_replies(t_k)
+        early = self.clock.before_replies(self, t_k)
         applied = self._advance_plant(t_k, 0, early)
         record = self._collect_replies(tick)
         applied += self._advance_plant(t_k, early, self.substeps)
@@ -478,19 +493,6 @@ class Host:
         self._write_telemetry(tick, t_k, state, counts, ref, record)
         self.tick += 1
         return record
-
-    def _substeps_before_replies(self, t_k: float) -> int:
-        """Sub-steps of the period starting before the earliest possible arrival of a
-        COMMAND answering an awaited SYNC (its end + COMMAND's wire time; compute time,
-        babble and fault delays only add to it). None while braked: a reply may release
-        the brakes, which acts on every sub-step of the period."""
-        if self.watchdog.tripped or not self._awaiting:
-            return 0
-        earliest_s = min(self._awaiting.values()) + self.timing.command_wire_s
-        early = 0
-        while early < self.substeps and t_k + early * self.substep_s < earliest_s:
-            early += 1
-        return early
 
     def _advance_plant(self, t_k: float, first: int = 0, end: int | None = None) -> int:
         applied = 0

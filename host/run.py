@@ -7,7 +7,6 @@ criterion failed; 2 bad usage or configuration; 3 the target failed to start or 
 from __future__ import annotations
 
 import contextlib
-import gc
 import signal
 import sys
 import time
@@ -21,10 +20,18 @@ import click
 import numpy as np
 
 from dualarm_hil.host.buslog import BusLog
-from dualarm_hil.host.clocks import Clock, VirtualClock, WallClock
+from dualarm_hil.host.clocks import Clock, make_clock
 from dualarm_hil.host.config import ConfigError, RunConfig
 from dualarm_hil.host.faults import FaultInjector, parse_faults
-from dualarm_hil.host.hostloop import Host, Recovery, TargetNotResponding
+from dualarm_hil.host.hostloop import (
+    ControlPlan,
+    FaultLayer,
+    Host,
+    Machine,
+    Recorder,
+    Recovery,
+    TargetNotResponding,
+)
 from dualarm_hil.host.linktiming import LinkTiming, link_timing
 from dualarm_hil.host.rundir import new_run_dir, write_summary
 from dualarm_hil.host.target_proc import Babbler, ManagedTarget
@@ -36,8 +43,6 @@ from dualarm_hil.protocol.parameters import DSP_CYCLE_S, N_JOINTS
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_TARGET = 0, 1, 2, 3
 
 DRIVE_MODES = {"ideal": DriveMode.CURRENT, "pwm": DriveMode.PWM}
-#: The target's SYNC timeout in the virtual clock (wall s).
-VIRTUAL_TARGET_SYNC_TIMEOUT_S = 30.0
 CONTROLLERS = {"adaptive": Controller.ADAPTIVE, "pid": Controller.PID}
 
 
@@ -76,14 +81,7 @@ def parse_bus(config: RunConfig) -> BusSpec:
         raise ConfigError(f"bus: {error}") from error
 
 
-def make_clock(config: RunConfig) -> Clock:
-    """The configured clock."""
-    if config.clock == "wall":
-        return WallClock(config.period_s)
-    return VirtualClock()
-
-
-def target_options(config: RunConfig, spec: BusSpec) -> list[str]:
+def target_options(config: RunConfig, spec: BusSpec, clock: Clock) -> list[str]:
     """Command-line options of ``dualarm-hil target`` for this run."""
     options = ["--bus", spec.to_text(), "--controller", config.controller,
                "--structure", config.structure,
@@ -93,14 +91,10 @@ def target_options(config: RunConfig, spec: BusSpec) -> list[str]:
         options += ["--gains", config.gains]
     if config.realtime_priority:
         options += ["--realtime-priority", str(config.realtime_priority)]
-    if config.clock == "virtual":
-        # Lock-step: the host may be slow (a loaded or emulated machine); the target's
-        # own SYNC timeout is in wall time and must not fire between two ticks.
-        options += ["--sync-timeout-s", repr(VIRTUAL_TARGET_SYNC_TIMEOUT_S)]
-    return options
+    return options + clock.target_options()
 
 
-def build_host(config: RunConfig, bus: Any, timing: LinkTiming, run_dir: Path,
+def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
                target: ManagedTarget | None, channel: str, babbler: Babbler | None) -> Host:
     """Plant, drive, resolvers, trajectory, faults and logs of the host, from the configuration."""
     from dualarm_hil.host.drives import make_drive
@@ -114,18 +108,19 @@ def build_host(config: RunConfig, bus: Any, timing: LinkTiming, run_dir: Path,
         payload_kg=(config.payload_kg[0], config.payload_kg[1]),
     ))
     plant.reset(seed=config.seed)
-    return Host(
-        plant=plant, drive=make_drive(config.drive), resolvers=Resolvers(seed=config.seed),
-        trajectory=make_trajectory(config.trajectory), bus=bus, clock=make_clock(config),
-        timing=timing, period_s=config.period_s, substeps=config.substeps,
-        drive_mode=DRIVE_MODES[config.drive], controller=CONTROLLERS[config.controller],
+    machine = Machine(plant, make_drive(config.drive), Resolvers(seed=config.seed))
+    plan = ControlPlan(
+        trajectory=make_trajectory(config.trajectory), period_s=config.period_s,
+        controller=CONTROLLERS[config.controller], drive_mode=DRIVE_MODES[config.drive],
         watchdog_periods=config.watchdog_periods,
-        faults=FaultInjector(parse_faults(config.faults), seed=config.seed),
         recovery=Recovery(config.recover, config.recover_reset_adaptation, config.reentry_s,
                           config.rearm_interval_periods),
-        telemetry=TelemetryWriter(run_dir / "telemetry.csv"),
-        bus_log=BusLog(run_dir / "bus.log", channel), target=target, babbler=babbler,
     )
+    faults = FaultLayer(FaultInjector(parse_faults(config.faults), seed=config.seed),
+                        target=target, babbler=babbler)
+    recorder = Recorder(TelemetryWriter(run_dir / "telemetry.csv"),
+                        BusLog(run_dir / "bus.log", channel))
+    return Host(machine, bus, clock, plan, faults, recorder)
 
 
 def summarize(config: RunConfig, host: Host | None, model: LinkTiming, wall_time_s: float,
@@ -182,7 +177,7 @@ def summarize(config: RunConfig, host: Host | None, model: LinkTiming, wall_time
         fault_events=host.faults.events,
         fault_counts={**dict(host.faults.counts),
                       "stall_dropped_frames": counters.stall_dropped_frames},
-        babble_load_max=max((host.timing.babble_load([f]) for f in host.faults.faults
+        babble_load_max=max((model.babble_load([f]) for f in host.faults.faults
                              if f.kind == "babble"), default=0.0),
         commands_discarded_stale=host.schedule.discarded_stale,
         clock_overruns=host.clock.overruns,
@@ -219,20 +214,21 @@ def execute_run(config: RunConfig, out: Path | None = None, progress: bool = Tru
     started = time.perf_counter()
     host: Host | None = None
     target: ManagedTarget | None = None
-    babbler = Babbler(spec.to_text()) if config.clock == "wall" else None
+    clock = make_clock(config.clock, timing)
+    babbler = clock.babble_processes(spec.to_text())
     exit_code, reason, complete = EXIT_OK, "completed", False
     try:
         with _stop_on_signals():
             bus = open_bus(spec)
             try:
                 if with_target:
-                    target = ManagedTarget(target_options(config, spec), run_dir / "target.log",
+                    target = ManagedTarget(target_options(config, spec, clock),
+                                           run_dir / "target.log",
                                            ready_timeout_s=config.start_timeout_s)
                     target.start()
-                host = build_host(config, bus, timing, run_dir, target, spec.channel, babbler)
+                host = build_host(config, bus, clock, run_dir, target, spec.channel, babbler)
                 host.arm_target(timeout_s=config.start_timeout_s)
-                if config.clock == "wall":
-                    host.warm_up()
+                clock.warm_up(host)
                 exit_code, reason, complete = _loop(config, host, progress)
             finally:
                 if host is not None:
@@ -275,7 +271,7 @@ def _loop(config: RunConfig, host: Host, progress: bool) -> tuple[int, str, bool
         sim_s = host.tick * config.period_s
         return f"t = {sim_s:.2f} s, RTF {sim_s / max(time.perf_counter() - started, 1e-9):.2f}"
 
-    with _progress(ticks, progress, status) as bar, _no_gc(config.clock == "wall"):
+    with _progress(ticks, progress, status) as bar, host.clock.pacing():
         for tick in range(ticks):
             host.run_tick()
             if bar is not None and tick % 100 == 99:
@@ -286,22 +282,6 @@ def _loop(config: RunConfig, host: Host, progress: bool) -> tuple[int, str, bool
         code, reason, _ = _safe_exit(host)
         return code, reason, True
     return EXIT_OK, "completed", True
-
-
-@contextlib.contextmanager
-def _no_gc(enabled: bool) -> Iterator[None]:
-    """Keep the garbage collector out of a real-time loop (objects so far are frozen)."""
-    if not enabled:
-        yield
-        return
-    gc.collect()
-    gc.freeze()
-    gc.disable()
-    try:
-        yield
-    finally:
-        gc.enable()
-        gc.unfreeze()
 
 
 def _safe_exit(host: Host) -> tuple[int, str, bool]:
@@ -316,9 +296,7 @@ def _safe_exit(host: Host) -> tuple[int, str, bool]:
 def _close_logs(host: Host | None) -> None:
     if host is None:
         return
-    for log in (host.telemetry, host.bus_log):
-        if log is not None:
-            log.close()
+    host.recorder.close()
     host.plant.close()
 
 
