@@ -3,8 +3,9 @@
 Each line is ``(seconds.micros) channel ID#DATA`` (classic) or ``ID##FDATA``
 (CAN FD, F = the flags nibble: 1 = bit-rate switch, 2 = error state indicator),
 exactly as can-utils ``candump -L`` prints it, so ``canplayer``, ``log2asc``,
-python-can's ``can.LogReader`` and ``cantools decode`` read it. In the virtual
-clock the time stamps are simulated times (from 0); in the wall clock, epoch times.
+python-can's ``can.LogReader`` and ``cantools decode`` read it. Time stamps are Unix
+time in both clocks (the virtual clock: the run's start + simulated time; see
+:mod:`host.clocks`).
 """
 
 from __future__ import annotations

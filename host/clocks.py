@@ -109,10 +109,15 @@ class VirtualClock:
     |------------------|------|--------------------------------------------------|
     | timing           | —    | the wire timing of a period's frames             |
     | reply_timeout_s  | s    | wall time to wait for a reply before "missing"   |
+    | start_unix_s     | s    | the run's wall-clock start: bus-log time of t = 0 |
+
+    Bus-log stamps are ``start_unix_s`` + simulated time: one time base (Unix time) in
+    both clocks, and a converted log shows the run's real date.
     """
 
     timing: LinkTiming
     reply_timeout_s: float = VIRTUAL_REPLY_TIMEOUT_S
+    start_unix_s: float = 0.0
     name: str = "virtual"
     overruns: int = 0  # lock-step never runs behind a schedule
     # A frozen DSP reads nothing; buffered frames would be answered out of lock-step.
@@ -169,7 +174,7 @@ class VirtualClock:
         return self.timing.status_wire_s
 
     def log_time(self, sim_time_s: float) -> float:
-        return sim_time_s
+        return self.start_unix_s + sim_time_s
 
 
 @dataclass
@@ -186,6 +191,8 @@ class WallClock:
     """Real-time clock: SYNC(k) paced at t0 + k·Ts, arrival measured.
 
     Simulated time is wall time since t0, so fault delays and windows act in real time.
+    Bus-log stamps are Unix time (``time.time()`` at construction + monotonic time since),
+    also for the frames before :meth:`start` (ARM): one time base for every frame.
     """
 
     timing: LinkTiming
@@ -194,6 +201,7 @@ class WallClock:
     _t0: float = 0.0
     _epoch0: float = 0.0
     overruns: int = 0
+    start_unix_s: float = 0.0  # the run's start, recorded; stamps are real time
     # The bus buffers frames for a stopped process; it reads them when it resumes.
     drops_frames_to_stalled_target: ClassVar[bool] = False
 
@@ -217,10 +225,12 @@ class WallClock:
     def pacing(self) -> AbstractContextManager[None]:
         return _no_gc()
 
+    def __post_init__(self) -> None:
+        self._epoch0 = time.time() - time.perf_counter()
+
     def start(self) -> None:
         """Fix t0: tick k goes out at t0 + k·Ts."""
         self._t0 = time.perf_counter() + 2 * self.period_s
-        self._epoch0 = time.time() - time.perf_counter()
 
     def begin_period(self, tick: int) -> None:
         if self._t0 == 0.0:
@@ -278,9 +288,10 @@ CLOCKS: dict[str, type[VirtualClock] | type[WallClock]] = {
 CLOCK_NAMES = tuple(CLOCKS)
 
 
-def make_clock(name: str, timing: LinkTiming) -> Clock:
-    """The clock called ``name`` for a bus with ``timing``."""
-    return CLOCKS[name](timing)
+def make_clock(name: str, timing: LinkTiming, start_unix_s: float = 0.0) -> Clock:
+    """The clock called ``name`` for a bus with ``timing``, for a run started at
+    ``start_unix_s`` (Unix s)."""
+    return CLOCKS[name](timing, start_unix_s=start_unix_s)
 
 
 @contextlib.contextmanager

@@ -66,6 +66,10 @@ class RunConfig:
     | rearm_interval_periods | periods between ARM attempts in the safe state      |
     | realtime_priority    | SCHED_FIFO priority of host and target loops (0: off) |
     | start_timeout_s      | wall time the target has to start and report ARMED    |
+    | bus_log              | bus-log file in the run directory; its suffix is the format |
+    |                      | (.log candump -L, .asc, .blf, .mf4), or just the format |
+    | start_unix_s         | the run's wall-clock start, Unix s (0: now); the      |
+    |                      | virtual clock stamps its bus log from it              |
     """
 
     scenario: str = "default"
@@ -91,6 +95,8 @@ class RunConfig:
     rearm_interval_periods: int = 10
     realtime_priority: int = 0
     start_timeout_s: float = 15.0
+    bus_log: str = "bus.log"
+    start_unix_s: float = 0.0
     description: str = ""
 
     def validate(self) -> RunConfig:
@@ -114,6 +120,8 @@ class RunConfig:
         _range("rearm_interval_periods", self.rearm_interval_periods, 1, 100_000)
         _range("realtime_priority", self.realtime_priority, 0, 99)
         _range("start_timeout_s", self.start_timeout_s, 0.1, 3600.0)
+        _range("start_unix_s", self.start_unix_s, 0.0, 1e11)
+        _check_bus_log(self.bus_log)
         from dualarm_hil.host.faults import FaultSpecError, parse_fault
 
         for spec in self.faults:
@@ -136,6 +144,17 @@ class RunConfig:
 def _choice(key: str, value: object, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise ConfigError(f"{key}: {value!r} is not one of {', '.join(allowed)}")
+
+
+def _check_bus_log(value: str) -> None:
+    from dualarm_hil.host.logformats import bus_log_file_name, format_available, format_name
+
+    try:
+        missing = format_available(format_name(Path(bus_log_file_name(value))))
+    except ValueError as error:
+        raise ConfigError(f"bus_log: {error}") from error
+    if missing:
+        raise ConfigError(f"bus_log: {value!r} needs {missing}")
 
 
 def _range(key: str, value: float, low: float, high: float, low_open: bool = False) -> None:

@@ -1,14 +1,29 @@
 """PNG plots of a run, in the style of the paper's Figs. 3–6 and 11–14.
 
-* ``tracking.png``: per joint, reference and actual position (left) and velocity (right).
+* ``tracking.png``: per joint, reference and plant position (left); reference, the
+  velocity estimate from resolver counts (what the target used) and the plant's true
+  velocity (right).
 * ``errors.png``: per joint, position error (left) and velocity error (right).
+* ``drive.png``: commands and motor currents against the current limits, per arm, and
+  the command latency with late and missing commands marked.
 * :func:`plot_compare`: the errors of several runs on common axes (adaptive against PID).
+* :func:`plot_sweep_1d`: ``sweep.png`` of a 1-D fault sweep.
+
+Units are those of the tables and files: positions rad, velocities rad/s, position
+errors mrad (the summary table's unit), currents A, latency µs. Every time axis is
+shaded where a fault was active, where the host was in the safe state and where it
+settled back onto the trajectory after a recovery (re-entry), with a legend above the
+axes (never over the data). J1–J4 are the left arm, J5–J8 the right.
 """
 
 from __future__ import annotations
 
+import json
+import sys
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -18,78 +33,270 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.patches import Patch
+from matplotlib.ticker import MaxNLocator
+from numpy.typing import NDArray
 
 from dualarm_hil.host.telemetry import Telemetry
+from dualarm_hil.protocol.parameters import JOINTS_PER_ARM, drive_current_limit_a
 
-RAD_TO_DEG = 180.0 / np.pi
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on 3.10 only
+    import tomli as tomllib
+
+RAD_TO_MRAD = 1e3
+S_TO_US = 1e6
+ARMS = ("left", "right")
+SHADES = {  # kind of window -> (colour, alpha, legend label)
+    "fault": ("tab:orange", 0.18, "fault active"),
+    "safe": ("tab:red", 0.22, "safe state"),
+    "settle": ("tab:green", 0.18, "re-entry (settle)"),
+}
 
 
-def _grid(n_joints: int, title: str) -> tuple[Figure, np.ndarray]:
-    fig, axes = plt.subplots(n_joints, 2, figsize=(11, 1.9 * n_joints + 0.8), sharex=True,
+def arm_of(joint_index: int) -> str:
+    """``left`` for J1–J4 (indices 0–3), ``right`` for J5–J8."""
+    return ARMS[joint_index // JOINTS_PER_ARM]
+
+
+def joint_label(joint_index: int) -> str:
+    """``J1 left`` … ``J8 right``."""
+    return f"J{joint_index + 1} {arm_of(joint_index)}"
+
+
+@dataclass
+class Windows:
+    """Time windows shaded on every time axis, (start, end) in s by kind."""
+
+    spans: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    instants: list[tuple[float, str]] = field(default_factory=list)  # faults with no window
+
+    def add(self, kind: str, start_s: float, end_s: float) -> None:
+        self.spans.setdefault(kind, []).append((start_s, end_s))
+
+    def shade(self, ax: Axes) -> None:
+        for kind, spans in self.spans.items():
+            colour, alpha, _ = SHADES[kind]
+            for start_s, end_s in spans:
+                ax.axvspan(start_s, end_s, color=colour, alpha=alpha, lw=0)
+        for t_s, _ in self.instants:
+            ax.axvline(t_s, color=SHADES["fault"][0], lw=1.0, ls=":")
+
+    def legend_handles(self) -> list[Any]:
+        handles: list[Any] = [Patch(color=SHADES[k][0], alpha=SHADES[k][1] + 0.2,
+                                    label=SHADES[k][2]) for k in SHADES if k in self.spans]
+        if self.instants:
+            handles.append(plt.Line2D([], [], color=SHADES["fault"][0], ls=":",
+                                      label="fault event"))
+        return handles
+
+
+def _safe_spans(t_s: NDArray[np.float64], safe: NDArray[np.float64],
+                period_s: float) -> list[tuple[float, float]]:
+    """Runs of ``safe == 1`` in the telemetry, as (start, end) times."""
+    flags = np.concatenate([[0], (safe > 0.5).astype(int), [0]])
+    edges = np.flatnonzero(np.diff(flags))
+    return [(float(t_s[a]), float(t_s[b - 1]) + period_s) for a, b in zip(edges[::2],
+                                                                           edges[1::2],
+                                                                           strict=True)]
+
+
+def run_windows(telemetry: Telemetry, summary: dict[str, Any],
+                config: dict[str, Any]) -> Windows:
+    """Fault windows (summary's fault events), safe state (telemetry), re-entry (events)."""
+    t_s = telemetry.column("t_s")
+    period_s = float(t_s[1] - t_s[0]) if len(t_s) > 1 else 1e-3
+    windows = Windows()
+    started: dict[str, float] = {}
+    for event in summary.get("fault_events") or []:
+        name, t = event.get("fault", "?"), float(event.get("t_s", 0.0))
+        if event.get("event") == "start":
+            started[name] = t
+        elif event.get("event") == "end" and name in started:
+            windows.add("fault", started.pop(name), t)
+        else:
+            windows.instants.append((t, name))
+    for t in started.values():  # still active at the end
+        windows.add("fault", t, float(t_s[-1]) + period_s if len(t_s) else t)
+    for start_s, end_s in _safe_spans(t_s, telemetry.column("safe"), period_s):
+        windows.add("safe", start_s, end_s)
+    reentry_s = float(config.get("reentry_s", 0.5))
+    for event in summary.get("safe_state_events") or []:
+        if event.get("event") == "recovered":
+            windows.add("settle", float(event["t_s"]), float(event["t_s"]) + reentry_s)
+    return windows
+
+
+def _read_optional(run_dir: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """summary.json and config.toml of a run directory ({} where absent)."""
+    summary: dict[str, Any] = {}
+    config: dict[str, Any] = {}
+    if (run_dir / "summary.json").is_file():
+        summary = json.loads((run_dir / "summary.json").read_text())
+    if (run_dir / "config.toml").is_file():
+        config = tomllib.loads((run_dir / "config.toml").read_text())
+    return summary, config
+
+
+def run_title(summary: dict[str, Any], fallback: str) -> str:
+    """The run's own title: ``scenario (controller)`` as ``run`` draws it."""
+    if "scenario" in summary and "controller" in summary:
+        return f"{summary['scenario']} ({summary['controller']})"
+    return fallback
+
+
+# ------------------------------------------------------------------ figure helpers
+def _grid(rows: int, title: str, legend_rows: int = 1) -> tuple[Figure, np.ndarray]:
+    fig, axes = plt.subplots(rows, 2, figsize=(12, 1.85 * rows + 1.2), sharex=True,
                              squeeze=False)
-    fig.suptitle(title, fontsize=12)
+    fig.suptitle(title, fontsize=12, y=0.995)
     return fig, axes
 
 
-def _finish(fig: Figure, axes: np.ndarray, path: Path) -> Path:
-    for ax in axes[-1]:
-        ax.set_xlabel("time (s)")
-    for ax in axes.flat:
+def _finish(fig: Figure, axes: np.ndarray, path: Path, windows: Windows,
+            handles: Sequence[Any]) -> Path:
+    for ax in dict.fromkeys(axes.flat):  # each axis once (a wide one spans two cells)
+        windows.shade(ax)
         ax.grid(True, alpha=0.3)
         ax.tick_params(labelsize=8)
-    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    everything = [*handles, *windows.legend_handles()]
+    columns = min(len(everything), 5)
+    legend_rows = -(-len(everything) // columns)
+    height_in = fig.get_figheight()
+    fig.legend(handles=everything, loc="upper center", ncol=columns, fontsize=8,
+               frameon=False, bbox_to_anchor=(0.5, 1 - 0.32 / height_in))
+    top = 1 - (0.4 + 0.2 * legend_rows) / height_in
+    fig.tight_layout(rect=(0, 0, 1, top))
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
 
 
-def _label(ax: Axes, joint: int, text: str) -> None:
-    ax.set_ylabel(f"J{joint}\n{text}", fontsize=8)
+def _line(style: str, colour: str, label: str) -> Any:
+    return plt.Line2D([], [], ls=style, color=colour, lw=1.2, label=label)
 
 
-def plot_tracking(telemetry: Telemetry, path: Path, title: str) -> Path:
-    """Reference and actual position and velocity of every joint."""
+def _ylabel(ax: Axes, joint_index: int, text: str) -> None:
+    ax.set_ylabel(f"{joint_label(joint_index)}\n{text}", fontsize=8)
+
+
+# ------------------------------------------------------------------ the figures
+def plot_tracking(telemetry: Telemetry, path: Path, title: str,
+                  windows: Windows | None = None) -> Path:
+    """Reference and plant position; reference, count-based estimate and true velocity."""
+    windows = windows or Windows()
     t = telemetry.column("t_s")
     fig, axes = _grid(telemetry.n_joints, f"Tracking — {title}")
     q_r, q = telemetry.joints("q_r"), telemetry.joints("q")
-    qd_r, qd = telemetry.joints("qd_r"), telemetry.joints("qd")
+    qd_r, qd, qd_est = telemetry.joints("qd_r"), telemetry.joints("qd"), telemetry.joints("qd_est")
     for j in range(telemetry.n_joints):
         left, right = axes[j]
-        left.plot(t, q_r[:, j] * RAD_TO_DEG, "k--", lw=1.0, label="reference")
-        left.plot(t, q[:, j] * RAD_TO_DEG, "C0", lw=1.0, label="actual")
-        right.plot(t, qd_r[:, j] * RAD_TO_DEG, "k--", lw=1.0, label="reference")
-        right.plot(t, qd[:, j] * RAD_TO_DEG, "C1", lw=1.0, label="actual")
-        _label(left, j + 1, "position (deg)")
-        _label(right, j + 1, "velocity (deg/s)")
-    axes[0][0].legend(fontsize=7, loc="upper right")
-    axes[0][1].legend(fontsize=7, loc="upper right")
-    return _finish(fig, axes, path)
+        left.plot(t, q_r[:, j], "k--", lw=1.0)
+        left.plot(t, q[:, j], "C0", lw=1.0)
+        right.plot(t, qd[:, j], "C0", lw=2.0, alpha=0.55)
+        right.plot(t, qd_est[:, j], "C1", lw=0.7)
+        right.plot(t, qd_r[:, j], "k--", lw=1.0)
+        _ylabel(left, j, "position (rad)")
+        _ylabel(right, j, "velocity (rad/s)")
+    handles = [_line("--", "k", "reference"), _line("-", "C0", "plant (true position, velocity)"),
+               _line("-", "C1", "velocity estimate from counts (used by the target)")]
+    return _finish(fig, axes, path, windows, handles)
 
 
-def plot_errors(telemetry: Telemetry, path: Path, title: str) -> Path:
-    """Position and velocity error of every joint."""
+def plot_errors(telemetry: Telemetry, path: Path, title: str,
+                windows: Windows | None = None) -> Path:
+    """Position error (mrad) and velocity error (rad/s) of every joint."""
+    windows = windows or Windows()
     t = telemetry.column("t_s")
     fig, axes = _grid(telemetry.n_joints, f"Tracking errors — {title}")
     e = telemetry.joints("e")
     ed = telemetry.joints("qd_r") - telemetry.joints("qd")
     for j in range(telemetry.n_joints):
         left, right = axes[j]
-        left.plot(t, e[:, j] * RAD_TO_DEG, "C3", lw=1.0)
-        right.plot(t, ed[:, j] * RAD_TO_DEG, "C2", lw=1.0)
-        _label(left, j + 1, "pos. error (deg)")
-        _label(right, j + 1, "vel. error (deg/s)")
-    return _finish(fig, axes, path)
+        left.plot(t, e[:, j] * RAD_TO_MRAD, "C3", lw=1.0)
+        right.plot(t, ed[:, j], "C2", lw=1.0)
+        _ylabel(left, j, "pos. error (mrad)")
+        _ylabel(right, j, "vel. error (rad/s)")
+    handles = [_line("-", "C3", "position error q_r − q"),
+               _line("-", "C2", "velocity error q̇_r − q̇ (true)")]
+    return _finish(fig, axes, path, windows, handles)
+
+
+def plot_drive(telemetry: Telemetry, path: Path, title: str, drive: str = "ideal",
+               windows: Windows | None = None) -> Path:
+    """Commands and currents against the limits (left arm | right arm), then latency."""
+    windows = windows or Windows()
+    t = telemetry.column("t_s")
+    rows = JOINTS_PER_ARM + 1
+    fig, axes = _grid(rows, f"Drive and link — {title}")
+    cmd, current = telemetry.joints("cmd"), telemetry.joints("current")
+    for j in range(telemetry.n_joints):
+        ax = axes[j % JOINTS_PER_ARM][j // JOINTS_PER_ARM]
+        limit_a = drive_current_limit_a(j)
+        ax.axhline(limit_a, color="0.3", lw=0.8, ls="-.")
+        ax.axhline(-limit_a, color="0.3", lw=0.8, ls="-.")
+        ax.plot(t, current[:, j], "C0", lw=1.0)
+        if drive == "pwm":
+            duty = ax.twinx()
+            duty.plot(t, cmd[:, j], "C1", lw=0.8)
+            duty.set_ylabel("duty (1)", fontsize=8)
+            duty.set_ylim(-1.05, 1.05)
+            duty.tick_params(labelsize=8)
+        else:
+            ax.plot(t, cmd[:, j], "C1", lw=0.8, ls="--")
+        _ylabel(ax, j, "current (A)")
+        margin = 1.15 * limit_a
+        ax.set_ylim(min(-margin, float(np.min(current[:, j]))),
+                    max(margin, float(np.max(current[:, j]))))
+    for ax in axes[JOINTS_PER_ARM - 1]:
+        ax.tick_params(labelbottom=True)
+        ax.set_xlabel("time (s)", fontsize=8)
+    _latency_row(fig, axes, t, telemetry)
+    command = "command duty" if drive == "pwm" else "current command"
+    handles = [_line("-", "C0", "motor current"), _line("--" if drive != "pwm" else "-",
+                                                       "C1", command),
+               _line("-.", "0.3", "current limit"), _line("-", "C4", "command latency"),
+               plt.Line2D([], [], color="C3", marker="x", ls="", label="late command"),
+               plt.Line2D([], [], color="k", marker="|", ls="", label="missing command")]
+    return _finish(fig, axes, path, windows, handles)
+
+
+def _latency_row(fig: Figure, axes: np.ndarray, t: NDArray[np.float64],
+                 telemetry: Telemetry) -> None:
+    """The last row: one axis across both columns, latency (µs) with late/missing marks."""
+    grid = axes[-1][0].get_gridspec()
+    for ax in axes[-1]:
+        ax.remove()
+    wide = fig.add_subplot(grid[-1, :], sharex=axes[0][0])
+    latency_us = telemetry.column("latency_s") * S_TO_US
+    wide.plot(t, latency_us, "C4", lw=0.8)
+    late = telemetry.column("late") > 0.5
+    missing = telemetry.column("missing") > 0.5
+    finite = latency_us[np.isfinite(latency_us)]
+    top = float(np.max(finite)) if finite.size else 1.0
+    wide.plot(t[late], latency_us[late], "x", color="C3", ms=3, mew=0.6)
+    wide.plot(t[missing], np.full(int(missing.sum()), top * 1.05), "|", color="k", ms=6)
+    wide.set_ylabel(f"command latency (µs)\nlate {int(late.sum())}, "
+                    f"missing {int(missing.sum())}", fontsize=8)
+    axes[-1][0] = axes[-1][1] = wide
 
 
 def plot_run(run_dir: Path, title: str | None = None) -> list[Path]:
-    """Draw tracking.png and errors.png of a run directory from its telemetry."""
+    """Draw tracking.png, errors.png and drive.png of a run directory."""
     telemetry = Telemetry(run_dir / "telemetry.csv")
     if len(telemetry) == 0:
         return []
-    name = title or run_dir.name
+    summary, config = _read_optional(run_dir)
+    name = title or run_title(summary, run_dir.name)
+    windows = run_windows(telemetry, summary, config)
     return [
-        plot_tracking(telemetry, run_dir / "tracking.png", name),
-        plot_errors(telemetry, run_dir / "errors.png", name),
+        plot_tracking(telemetry, run_dir / "tracking.png", name, windows),
+        plot_errors(telemetry, run_dir / "errors.png", name, windows),
+        plot_drive(telemetry, run_dir / "drive.png", name, str(config.get("drive", "ideal")),
+                   windows),
     ]
 
 
@@ -98,15 +305,54 @@ def plot_compare(run_dirs: Sequence[Path], labels: Sequence[str], path: Path) ->
     runs = [Telemetry(d / "telemetry.csv") for d in run_dirs]
     n_joints = min(r.n_joints for r in runs)
     fig, axes = _grid(n_joints, "Tracking errors — " + " vs ".join(labels))
+    handles = []
     for index, (run, label) in enumerate(zip(runs, labels, strict=True)):
         t = run.column("t_s")
         e = run.joints("e")
         ed = run.joints("qd_r") - run.joints("qd")
         for j in range(n_joints):
-            axes[j][0].plot(t, e[:, j] * RAD_TO_DEG, f"C{index}", lw=1.0, label=label)
-            axes[j][1].plot(t, ed[:, j] * RAD_TO_DEG, f"C{index}", lw=1.0, label=label)
+            axes[j][0].plot(t, e[:, j] * RAD_TO_MRAD, f"C{index}", lw=1.0)
+            axes[j][1].plot(t, ed[:, j], f"C{index}", lw=1.0)
+        handles.append(_line("-", f"C{index}", label))
     for j in range(n_joints):
-        _label(axes[j][0], j + 1, "pos. error (deg)")
-        _label(axes[j][1], j + 1, "vel. error (deg/s)")
-    axes[0][0].legend(fontsize=7, loc="upper right")
-    return _finish(fig, axes, path)
+        _ylabel(axes[j][0], j, "pos. error (mrad)")
+        _ylabel(axes[j][1], j, "vel. error (rad/s)")
+    return _finish(fig, axes, path, Windows(), handles)
+
+
+def plot_sweep_1d(values: Sequence[float], axis_label: str, rms_mean_rad: Sequence[float],
+                  rms_max_rad: Sequence[float], safe_entries: Sequence[int], path: Path,
+                  title: str, log_error_axis: bool = False) -> Path:
+    """``sweep.png`` of a 1-D sweep: RMS position error (mrad) and safe-state entries (a
+    count: integer ticks) against the swept value (integer ticks when it is a count)."""
+    fig = sweep_1d_figure(values, axis_label, rms_mean_rad, rms_max_rad, safe_entries, title,
+                          log_error_axis)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def sweep_1d_figure(values: Sequence[float], axis_label: str, rms_mean_rad: Sequence[float],
+                    rms_max_rad: Sequence[float], safe_entries: Sequence[int], title: str,
+                    log_error_axis: bool = False) -> Figure:
+    """The figure of :func:`plot_sweep_1d` (not saved)."""
+    fig, (ax_err, ax_safe) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig.suptitle(title, fontsize=11)
+    x = np.asarray(values, dtype=float)
+    ax_err.plot(x, np.asarray(rms_mean_rad) * RAD_TO_MRAD, "o-", label="mean over joints")
+    ax_err.plot(x, np.asarray(rms_max_rad) * RAD_TO_MRAD, "s--", label="max over joints")
+    if log_error_axis:
+        ax_err.set_yscale("log")
+    ax_err.set_ylabel("RMS position error (mrad)")
+    ax_err.legend(fontsize=8, loc="best")
+    ax_safe.plot(x, safe_entries, "o-", color="tab:red")
+    ax_safe.set_ylabel("safe-state entries")
+    ax_safe.yaxis.set_major_locator(MaxNLocator(integer=True))
+    ax_safe.set_ylim(bottom=-0.2)
+    if np.all(np.isfinite(x)) and np.allclose(x, np.round(x)):
+        ax_safe.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax_safe.set_xlabel(axis_label)
+    for ax in (ax_err, ax_safe):
+        ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig

@@ -7,11 +7,13 @@ criterion failed; 2 bad usage or configuration; 3 the target failed to start or 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import signal
 import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -19,7 +21,6 @@ from typing import Any
 import click
 import numpy as np
 
-from dualarm_hil.host.buslog import BusLog
 from dualarm_hil.host.clocks import Clock, make_clock
 from dualarm_hil.host.config import ConfigError, RunConfig
 from dualarm_hil.host.faults import FaultInjector, parse_faults
@@ -33,6 +34,7 @@ from dualarm_hil.host.hostloop import (
     TargetNotResponding,
 )
 from dualarm_hil.host.linktiming import LinkTiming, link_timing
+from dualarm_hil.host.logformats import bus_log_file_name, open_bus_log
 from dualarm_hil.host.rundir import new_run_dir, write_summary
 from dualarm_hil.host.target_proc import Babbler, ManagedTarget
 from dualarm_hil.host.telemetry import TelemetryWriter
@@ -119,7 +121,7 @@ def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
     faults = FaultLayer(FaultInjector(parse_faults(config.faults), seed=config.seed),
                         target=target, babbler=babbler)
     recorder = Recorder(TelemetryWriter(run_dir / "telemetry.csv"),
-                        BusLog(run_dir / "bus.log", channel))
+                        open_bus_log(run_dir, config.bus_log, channel, config.start_unix_s))
     return Host(machine, bus, clock, plan, faults, recorder)
 
 
@@ -139,6 +141,9 @@ def summarize(config: RunConfig, host: Host | None, model: LinkTiming, wall_time
         "payload_kg": config.payload_kg,
         "uncertainty": config.uncertainty,
         "seed": config.seed,
+        "start_unix_s": config.start_unix_s,
+        "start_utc": datetime.fromtimestamp(config.start_unix_s, tz=timezone.utc).isoformat(),
+        "bus_logs": sorted({"bus.log", bus_log_file_name(config.bus_log)}),
         "period_s": config.period_s,
         "sim_time_s": sim_time_s,
         "wall_time_s": wall_time_s,
@@ -202,10 +207,18 @@ def _progress(ticks: int, enabled: bool, status: Callable[[], str]) -> Any:
                              width=30, item_show_func=lambda _: status())
 
 
+def with_start_time(config: RunConfig) -> RunConfig:
+    """The configuration with the run's wall-clock start (kept if given, virtual clock only:
+    the same seed and start then give the same bus-log stamps)."""
+    if config.start_unix_s and config.clock == "virtual":
+        return config
+    return dataclasses.replace(config, start_unix_s=round(time.time(), 6))
+
+
 def execute_run(config: RunConfig, out: Path | None = None, progress: bool = True,
                 plot: bool = True, with_target: bool = True) -> RunResult:
     """Run the bench once; never raises for a run-time failure (it is in the exit code)."""
-    config.validate()
+    config = with_start_time(config.validate())
     spec = parse_bus(config)
     timing = link_timing(spec, config.period_s)
     run_dir = new_run_dir(out, config.scenario)
@@ -214,7 +227,7 @@ def execute_run(config: RunConfig, out: Path | None = None, progress: bool = Tru
     started = time.perf_counter()
     host: Host | None = None
     target: ManagedTarget | None = None
-    clock = make_clock(config.clock, timing)
+    clock = make_clock(config.clock, timing, config.start_unix_s)
     babbler = clock.babble_processes(spec.to_text())
     exit_code, reason, complete = EXIT_OK, "completed", False
     try:

@@ -56,6 +56,9 @@ def _run_options(command: Any) -> Any:
                      help="Leave the safe state when the target answers again."),
         click.option("--out", type=click.Path(path_type=Path),
                      help="Run directory (default: a new folder under runs/)."),
+        click.option("--bus-log", "bus_log", metavar="FORMAT|FILE",
+                     help="Bus-log format: log (candump -L, default), asc, blf, mf4; or a file "
+                          "name in the run directory whose suffix gives it (can.blf)."),
         click.option("--plot/--no-plot", default=True, show_default=True, help="Draw the PNGs."),
         click.option("--json", "as_json", is_flag=True, help="Print summary.json on stdout."),
     ]

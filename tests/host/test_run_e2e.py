@@ -24,7 +24,7 @@ from tests.processes import alive, children
 pytestmark = pytest.mark.hil
 
 RUN_FILES = ("config.toml", "bus.log", "telemetry.csv", "summary.json", "tracking.png",
-             "errors.png")
+             "errors.png", "drive.png")
 
 
 def _channel() -> str:

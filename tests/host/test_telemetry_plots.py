@@ -7,7 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dualarm_hil.host.plots import plot_compare, plot_run
+from dualarm_hil.host.plots import (
+    joint_label,
+    plot_compare,
+    plot_run,
+    run_title,
+    run_windows,
+    sweep_1d_figure,
+)
 from dualarm_hil.host.telemetry import (
     PER_JOINT,
     SCALARS_AFTER,
@@ -61,7 +68,7 @@ def test_plots_are_pngs_that_show_the_data(tmp_path: Path) -> None:
     _write_run(tmp_path / "small", ticks=300, amplitude=0.001)
     _write_run(tmp_path / "large", ticks=300, amplitude=0.05)
     paths = plot_run(tmp_path / "small")
-    assert [p.name for p in paths] == ["tracking.png", "errors.png"]
+    assert [p.name for p in paths] == ["tracking.png", "errors.png", "drive.png"]
     for path in paths:
         assert path.read_bytes()[:8] == PNG_MAGIC
         assert path.stat().st_size > 20_000
@@ -82,3 +89,51 @@ def test_rows_are_on_disk_after_close(tmp_path: Path, flush_every: int) -> None:
     writer.close()
     writer.close()
     assert len(Telemetry(tmp_path / "t.csv")) == 1
+
+
+def test_joint_labels_name_the_arm() -> None:
+    assert [joint_label(j) for j in (0, 3, 4, 7)] == ["J1 left", "J4 left", "J5 right",
+                                                      "J8 right"]
+
+
+def test_plot_keeps_the_runs_own_title() -> None:
+    assert run_title({"scenario": "b-shape", "controller": "pid"}, "dirname") == "b-shape (pid)"
+    assert run_title({}, "dirname") == "dirname"
+
+
+def test_windows_come_from_fault_events_safe_column_and_recovery(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    with TelemetryWriter(run_dir / "telemetry.csv") as writer:
+        for tick in range(100):
+            safe = int(40 <= tick < 50)
+            writer.write(tick, tick * 1e-3, [np.zeros(8)] * 8, [1e-4, 0, safe, 0, 2, safe])
+    summary = {
+        "fault_events": [
+            {"t_s": 0.01, "fault": "latency=1ms@0.01..0.02", "event": "start"},
+            {"t_s": 0.02, "fault": "latency=1ms@0.01..0.02", "event": "end"},
+            {"t_s": 0.07, "fault": "drop=1@0.07..", "event": "start"},
+            {"t_s": 0.03, "fault": "crash@0.03", "event": "crash"},
+        ],
+        "safe_state_events": [{"t_s": 0.04, "event": "enter"},
+                              {"t_s": 0.05, "event": "recovered"}],
+    }
+    windows = run_windows(Telemetry(run_dir / "telemetry.csv"), summary, {"reentry_s": 0.02})
+    assert windows.spans["fault"] == [(0.01, 0.02), (0.07, pytest.approx(0.1))]
+    assert windows.spans["safe"] == [(0.04, pytest.approx(0.05))]
+    assert windows.spans["settle"] == [(0.05, pytest.approx(0.07))]
+    assert windows.instants == [(0.03, "crash@0.03")]
+    labels = [h.get_label() for h in windows.legend_handles()]
+    assert labels == ["fault active", "safe state", "re-entry (settle)", "fault event"]
+
+
+def test_sweep_counts_get_integer_ticks() -> None:
+    fig = sweep_1d_figure([1, 2, 3, 4, 5], "watchdog periods", [1e-3] * 5, [2e-3] * 5,
+                          [0, 1, 1, 2, 3], "sweep")
+    _, ax_safe = fig.axes
+    for ticks in (ax_safe.get_yticks(), ax_safe.get_xticks()):
+        assert np.allclose(ticks, np.round(ticks))
+    fractional = sweep_1d_figure([0.0, 0.5e-3, 1e-3], "latency (s)", [1e-3] * 3, [2e-3] * 3,
+                                 [0, 0, 1], "sweep")
+    assert not np.allclose(fractional.axes[1].get_xticks(),
+                           np.round(fractional.axes[1].get_xticks()))
