@@ -70,6 +70,7 @@ class RunConfig:
     |                      | (.log candump -L, .asc, .blf, .mf4), or just the format |
     | start_unix_s         | the run's wall-clock start, Unix s (0: now); the      |
     |                      | virtual clock stamps its bus log from it              |
+    | task                 | ``[task]`` table: the trajectory's task parameters (host.tasks) |
     """
 
     scenario: str = "default"
@@ -98,6 +99,7 @@ class RunConfig:
     bus_log: str = "bus.log"
     start_unix_s: float = 0.0
     description: str = ""
+    task: dict[str, float] = field(default_factory=dict)
 
     def validate(self) -> RunConfig:
         """Check every value; return self or raise ConfigError naming the key."""
@@ -129,6 +131,12 @@ class RunConfig:
                 parse_fault(spec)
             except FaultSpecError as error:
                 raise ConfigError(f"faults: {error}") from error
+        from dualarm_hil.host.tasks import TaskParameterError, task_class
+
+        try:
+            task_class(self.trajectory).check(self.trajectory, self.task)
+        except TaskParameterError as error:
+            raise ConfigError(str(error)) from error
         return self
 
     @property
@@ -177,6 +185,10 @@ def _coerce(key: str, value: Any) -> Any:
         value = float(value) if ok else value
     elif key == "faults":
         ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
+    elif key == "task":
+        ok = isinstance(value, dict) and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value.values())
+        value = {str(k): float(v) for k, v in value.items()} if ok else value
     elif isinstance(default, list):
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             value = [float(value), float(value)]

@@ -100,19 +100,20 @@ def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
                target: ManagedTarget | None, channel: str, babbler: Babbler | None) -> Host:
     """Plant, drive, resolvers, trajectory, faults and logs of the host, from the configuration."""
     from dualarm_hil.host.drives import make_drive
-    from dualarm_hil.host.plant import DualArmPlant, PlantConfig
+    from dualarm_hil.host.plant import PlantConfig
     from dualarm_hil.host.resolver import Resolvers
-    from dualarm_hil.host.trajectories import make_trajectory
+    from dualarm_hil.host.tasks import task_for
 
-    plant = DualArmPlant(PlantConfig(
+    task = task_for(config)
+    plant = task.make_plant(PlantConfig(
         period_s=config.period_s, substeps=config.substeps,
         uncertainty_factor=1.0 + config.uncertainty,
         payload_kg=(config.payload_kg[0], config.payload_kg[1]),
-    ))
+    ), run_dir)
     plant.reset(seed=config.seed)
     machine = Machine(plant, make_drive(config.drive), Resolvers(seed=config.seed))
     plan = ControlPlan(
-        trajectory=make_trajectory(config.trajectory), period_s=config.period_s,
+        trajectory=task.make_trajectory(), period_s=config.period_s,
         controller=CONTROLLERS[config.controller], drive_mode=DRIVE_MODES[config.drive],
         watchdog_periods=config.watchdog_periods,
         recovery=Recovery(config.recover, config.recover_reset_adaptation, config.reentry_s,
@@ -263,10 +264,14 @@ def execute_run(config: RunConfig, out: Path | None = None, progress: bool = Tru
             if failed:
                 exit_code, summary["exit_reason"] = EXIT_FAILED, failed
         summary["exit_code"] = exit_code
+        title = f"{config.scenario} ({config.controller})"
+        if host is not None and host.tick > 0:
+            from dualarm_hil.host.tasks import task_for, task_results
+            summary.update(task_results(task_for(config), run_dir, title, plot))
         write_summary(run_dir, summary)
         if plot and host is not None and host.tick > 0:
             from dualarm_hil.host.plots import plot_run
-            plot_run(run_dir, f"{config.scenario} ({config.controller})")
+            plot_run(run_dir, title)
     return RunResult(run_dir, exit_code, summary)
 
 

@@ -766,3 +766,9 @@ def check_joint_limits(trajectory: Trajectory, margin_rad: float, samples: int =
                 f"joint {j + 1}: range [{low:.3f}, {high:.3f}] rad leaves the limits "
                 f"[{lower:.3f}, {upper:.3f}] minus {margin_rad} rad margin"
             )
+
+
+# Task trajectories (ISO 9283 cycles, peg-in-hole) live beside their tasks.
+from dualarm_hil.host.task_trajectories import TASK_TRAJECTORIES  # noqa: E402
+
+TRAJECTORIES.update(TASK_TRAJECTORIES)
