@@ -118,10 +118,10 @@ class RepeatabilityCycles:
     """
 
     cycles: int = 30
-    move_s: float = 0.4
+    move_s: float = 0.55
     dwell_s: float = 0.3
     settle_s: float = 0.5
-    offset_mm: tuple[float, float, float] = (-40.0, -30.0, 50.0)
+    offset_mm: tuple[float, float, float] = (-20.0, -15.0, 20.0)
 
     def __post_init__(self) -> None:
         if not 2 <= self.cycles <= 1000:

@@ -10,7 +10,7 @@ from collections.abc import Callable
 from typing import Any
 
 
-def trajectory_repeatability(cycles: int = 30, move_s: float = 0.4, dwell_s: float = 0.3,
+def trajectory_repeatability(cycles: int = 30, move_s: float = 0.55, dwell_s: float = 0.3,
                              duration_s: float | None = None) -> Any:
     """ISO 9283 cycles, see :class:`host.repeatability.RepeatabilityCycles` (the cycles set
     the duration; ``duration_s`` is ignored)."""

@@ -8,7 +8,7 @@ and adds its figures to summary.json and its PNGs to the run directory.
 | trajectory    | task                    | ``[task]`` keys (defaults)                  |
 |---------------|-------------------------|---------------------------------------------|
 | b-shape       | B path in mm (Fig. 10)  | none                                        |
-| repeatability | ISO 9283 pose repeatability | cycles (30), move_s (0.4), dwell_s (0.3)  |
+| repeatability | ISO 9283 pose repeatability | cycles (30), move_s (0.55), dwell_s (0.3) |
 | peg-in-hole   | peg-in-hole trial       | see :class:`host.peg.PegTask`               |
 """
 
@@ -103,7 +103,7 @@ class RepeatabilityTask(Task):
     """``repeatability``: ISO 9283 pose repeatability of both hands."""
 
     PARAMS: ClassVar[dict[str, tuple[float, float, float]]] = {
-        "cycles": (30.0, 2.0, 1000.0), "move_s": (0.4, 0.05, 60.0),
+        "cycles": (30.0, 2.0, 1000.0), "move_s": (0.55, 0.05, 60.0),
         "dwell_s": (0.3, 0.05, 60.0),
     }
 

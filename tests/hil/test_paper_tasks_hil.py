@@ -30,7 +30,7 @@ def test_repeatability_run_gives_a_finite_rp_below_its_bound(hil: HilRunner,
     scenario = _scenario(tmp_path, "rep", """
 trajectory = "repeatability"
 payload_kg = [4.0, 4.0]
-duration_s = 4.7
+duration_s = 5.6
 faults = ["sensor=noise:1"]
 [task]
 cycles = 3
