@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import gc
 import math
+import operator
 import os
 import sys
 import time
@@ -88,6 +89,7 @@ from dualarm_hil.protocol.errors import (
     StaleError,
 )
 from dualarm_hil.protocol.parameters import JOINTS_PER_ARM, N_JOINTS, SAMPLING_PERIOD_S
+from dualarm_hil.protocol.uvcan import batch_of
 
 F32 = np.float32
 TICK_MASK = 0xFFFFFFFF
@@ -276,6 +278,7 @@ class Target:
         self._names = {m.frame_id: m.name for m in load_database().messages}
         self._float_errors_silenced = False
         self._after_reply: Callable[[], None] | None = None
+        self._prepared: dict[int, can.Message] = {}
 
     @property
     def rejects(self) -> RejectCounters:
@@ -485,7 +488,7 @@ class Target:
                 and (frame.tick - held.tick) & TICK_MASK == 1
             )
             held.delta = (
-                tuple(c - p for c, p in zip(frame.counts, previous.counts, strict=True))
+                tuple(map(operator.sub, frame.counts, previous.counts))
                 if consecutive and isinstance(previous, SensorFrame) else None
             )
         held.tick, held.frame = frame.tick, frame
@@ -526,14 +529,22 @@ class Target:
         mode = MODE_OF_DRIVE[self.drive_mode]
         low, high = codec.COMMAND_RANGE[mode]
         values = command.clip(low, high).tolist()
-        self._send(codec.encode_command(tick, mode, values))
-        self._send(codec.encode_status(
-            tick, min(cycles, TICK_MASK), self.state, self.rejects.status_counts()
-        ))
+        with batch_of(self.bus):  # uvcan: COMMAND and STATUS in one wake-up of the host
+            self._send(codec.encode_command(tick, mode, values))
+            self._send(codec.encode_status(
+                tick, min(cycles, TICK_MASK), self.state, self.rejects.status_counts()
+            ))
 
     def _send(self, encoded: codec.Encoded) -> None:
+        """Send through a message prepared once per ID (the bus encodes it at once)."""
+        can_id, data = encoded
+        message = self._prepared.get(can_id)
+        if message is None:
+            message = self._prepared[can_id] = codec.to_can_message(encoded)
+        else:
+            message.data, message.dlc = data, len(data)
         try:
-            self.bus.send(codec.to_can_message(encoded))
+            self.bus.send(message)
         except can.CanError:  # a full or closed bus drops it, as a controller's TX overflow
             self.stats.tx_failed += 1
 

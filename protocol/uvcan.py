@@ -32,8 +32,15 @@ Semantics, as python-can's socketcan:
 * received messages carry the *receive* time (``time.time()`` right after the datagram is
   read) unless ``preserve_timestamps=True``; ``channel`` is the channel name; ``is_rx`` is
   False only for our own frames echoed with ``receive_own_messages=True``;
-* a bus opened with ``fd=False`` refuses to send FD frames and ignores received ones (counted
-  in ``rx_fd_ignored``);
+* a bus opened with ``fd=False`` refuses to send FD frames but delivers received ones (counted
+  in ``rx_fd_on_classic``): socketcan would drop them, which left ``python -m can.viewer -i
+  uvcan -c vcan0`` (no ``--fd``) showing nothing of this bench's all-FD traffic;
+* lean path for the bench's own processes: :meth:`UserspaceVcanBus.batch` sends a period's
+  frames to each peer as one datagram (records back to back; every uvcan receiver splits it,
+  so external tools see each frame), ``recv`` returns the rest of a batch without a system
+  call and reads without ``select`` while data is waiting; the opt-in polling mode
+  (``poll=True`` or ``$DUALARM_UVCAN_POLL=1``) spins on the socket instead of blocking, for
+  machines with a core per process (:func:`polling_advice` says when it would hurt);
 * ``send()`` never blocks (its ``timeout`` is accepted and ignored). Linux caps a datagram
   socket's receive queue at ``net.unix.max_dgram_qlen`` (default 10) frames, so each peer has a
   bounded user-space transmit queue of ``tx_queue_frames`` frames (default 4096), flushed on
@@ -88,8 +95,10 @@ _KNOWN_FLAGS = 0xBF
 MAX_CLASSIC_LEN = 8
 MAX_FD_LEN = 64
 MAX_DATAGRAM_BYTES = WIRE_HEADER.size + MAX_FD_LEN
-# One byte more than a valid frame, so an oversized datagram is seen (and counted), not truncated.
-_RECV_BYTES = MAX_DATAGRAM_BYTES + 1
+#: Frames at most in one batched datagram (:meth:`UserspaceVcanBus.batch` splits longer ones).
+MAX_BATCH_FRAMES = 32
+# One byte more than the longest batch, so an oversized datagram is seen (and counted).
+_RECV_BYTES = MAX_BATCH_FRAMES * MAX_DATAGRAM_BYTES + 1
 MAX_STANDARD_ID = 0x7FF
 MAX_EXTENDED_ID = 0x1FFFFFFF
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
@@ -100,6 +109,7 @@ _FD_LENGTH_SET = frozenset(FD_LENGTHS)
 CHANNEL_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
 SOCKET_SUFFIX = ".sock"
 ENV_BASE_DIR = "DUALARM_UVCAN_DIR"
+ENV_POLL = "DUALARM_UVCAN_POLL"
 DEFAULT_TX_QUEUE_FRAMES = 4096
 RCVBUF_BYTES = 1 << 18
 SNDBUF_BYTES = 1 << 17
@@ -334,6 +344,37 @@ def decode_frame(
     )
 
 
+def record_length(datagram: bytes, offset: int = 0) -> int:
+    """Length of the frame record at ``offset`` (header + data), from its flags and dlc; 0
+    if not even a header fits."""
+    if len(datagram) - offset < WIRE_HEADER.size:
+        return 0
+    remote = datagram[offset + 1] & FLAG_REMOTE
+    return WIRE_HEADER.size + (0 if remote else datagram[offset + 2])
+
+
+def decode_datagram(
+    datagram: bytes, channel: str, receive_time_s: float, preserve_timestamp: bool = False
+) -> list[can.Message | None]:
+    """The frames of a datagram: one record, or several sent together by
+    :meth:`UserspaceVcanBus.batch`; ``[None]`` when any record is malformed (the whole
+    datagram is dropped, as a single bad frame is)."""
+    length = record_length(datagram)
+    if length == len(datagram) or length == 0:
+        return [decode_frame(datagram, channel, receive_time_s, preserve_timestamp)]
+    frames: list[can.Message | None] = []
+    offset = 0
+    while offset < len(datagram):
+        length = record_length(datagram, offset)
+        msg = None if length == 0 or offset + length > len(datagram) else decode_frame(
+            datagram[offset:offset + length], channel, receive_time_s, preserve_timestamp)
+        if msg is None:
+            return [None]
+        frames.append(msg)
+        offset += length
+    return frames
+
+
 class _ChannelGeneration:
     """Counter in ``<channel>/.generation``, bumped by each bus that opens or closes.
 
@@ -406,6 +447,35 @@ class _Peer:
         self.alive = True
 
 
+def _poll_mode(poll: bool | None) -> bool:
+    """The polling mode: the ``poll`` argument, else ``$DUALARM_UVCAN_POLL`` (1/0)."""
+    if poll is None:
+        poll = os.environ.get(ENV_POLL, "0").strip().lower() in ("1", "true", "yes", "on")
+    if poll:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
+            os.cpu_count() or 1)
+        LOG.info("uvcan: polling mode (recv spins instead of blocking) on %d core(s)", cores)
+    return bool(poll)
+
+
+def polling_advice(processes: int) -> str | None:
+    """One line when the polling mode would hurt: fewer cores than spinning processes."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
+        os.cpu_count() or 1)
+    if cores >= processes:
+        return None
+    return (f"uvcan polling mode: {processes} processes spin on {cores} core(s); each steals "
+            "the other's time slice, expect it slower than blocking (use it with a core per "
+            "process)")
+
+
+def batch_of(bus: can.BusABC) -> contextlib.AbstractContextManager[None]:
+    """``bus.batch()`` on a uvcan bus (one datagram per peer for the block's frames), a
+    no-op context on any other python-can bus."""
+    batch = getattr(bus, "batch", None)
+    return batch() if callable(batch) else contextlib.nullcontext()
+
+
 def _set_buffer(sock: socket.socket, option: int, size_bytes: int) -> None:
     with contextlib.suppress(OSError):
         sock.setsockopt(socket.SOL_SOCKET, option, size_bytes)
@@ -416,7 +486,7 @@ class UserspaceVcanBus(can.BusABC):
 
     Counters (int attributes): ``tx_dropped_full`` frames dropped because a peer's queue was
     full, ``stale_removed`` dead peers' socket files removed, ``rx_malformed`` datagrams that
-    were not valid frames, ``rx_fd_ignored`` FD frames ignored by a bus with ``fd=False``.
+    were not valid frames, ``rx_fd_on_classic`` FD frames delivered on a bus with ``fd=False``.
     """
 
     def __init__(
@@ -428,6 +498,7 @@ class UserspaceVcanBus(can.BusABC):
         preserve_timestamps: bool = False,
         tx_queue_frames: int = DEFAULT_TX_QUEUE_FRAMES,
         base_dir: str | os.PathLike[str] | None = None,
+        poll: bool | None = None,
         **kwargs: Any,
     ) -> None:
         """Open the bus; extra python-can keywords (bitrate, data_bitrate, timing,
@@ -444,7 +515,11 @@ class UserspaceVcanBus(can.BusABC):
         self.tx_dropped_full = 0
         self.stale_removed = 0
         self.rx_malformed = 0
-        self.rx_fd_ignored = 0
+        self.rx_fd_on_classic = 0
+        self.poll = _poll_mode(poll)
+        self._rx_queue: collections.deque[can.Message] = collections.deque()
+        self._batch: list[bytes] | None = None
+        self._batch_depth = 0
         self._lock = threading.Lock()
         self._peers: dict[str, _Peer] = {}
         self._peer_list: list[_Peer] = []
@@ -529,44 +604,111 @@ class UserspaceVcanBus(can.BusABC):
         if self._state is BusState.PASSIVE:
             raise UvcanStateError("uvcan send: bus is passive (listen-only)")
         frame = encode_frame(msg, self._fd)
+        if self._batch is not None:
+            self._batch.append(frame)
+            return
+        self._transmit(frame)
+        if self._receive_own:
+            self._echo_own(encode_frame(msg, self._fd, FLAG_OWN_ECHO))
+
+    @contextlib.contextmanager
+    def batch(self) -> Iterator[None]:
+        """Frames sent inside go to each peer as ONE datagram when the block ends (one
+        wake-up of the receiver for a period's frames); every uvcan receiver, python-can's
+        tools included, still gets each frame, in order. Nests; the own echo (with
+        ``receive_own_messages``) is sent frame by frame."""
+        if self._batch_depth == 0:
+            self._batch = []
+        self._batch_depth += 1
+        try:
+            yield
+        finally:
+            self._batch_depth -= 1
+            if self._batch_depth == 0:
+                frames, self._batch = self._batch or [], None
+                if frames and not self._closed:
+                    for first in range(0, len(frames), MAX_BATCH_FRAMES):
+                        self._transmit(b"".join(frames[first:first + MAX_BATCH_FRAMES]))
+                    if self._receive_own:
+                        for frame in frames:
+                            self._echo_own(bytes([frame[0], frame[1] | FLAG_OWN_ECHO])
+                                           + frame[2:])
+
+    def _transmit(self, datagram: bytes) -> None:
         with self._lock:
             self._refresh_peers()
             for peer in self._peer_list:
                 if peer.backlog:
-                    self._deliver_behind_queue(peer, frame)
+                    self._deliver_behind_queue(peer, datagram)
                     continue
                 try:
-                    peer.sock.send(frame, _DONTWAIT)
+                    peer.sock.send(datagram, _DONTWAIT)
                 except OSError as exc:
-                    self._on_send_error(peer, frame, exc)
-            if self._receive_own:
-                self._echo_own(encode_frame(msg, self._fd, FLAG_OWN_ECHO))
+                    self._on_send_error(peer, datagram, exc)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """python-can's recv; a frame already taken in (the rest of a batch) comes back
+        without a system call."""
+        if self._rx_queue and self._filters is None:
+            return self._rx_queue.popleft()
+        return super().recv(timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self._rx_queue:
+            return self._rx_queue.popleft(), False
         if self._pending:
             with self._lock:
                 self._flush_pending()
         try:
-            if timeout is None and not self._pending:
+            if timeout is None and not self._pending and not self.poll:
                 datagram = self._rx.recv(_RECV_BYTES)
             else:
                 datagram = self._rx.recv(_RECV_BYTES, _DONTWAIT)
         except BlockingIOError:
-            if (timeout is not None and timeout <= 0) or not self._wait_readable(timeout):
+            if timeout is not None and timeout <= 0:
                 return None, False
-            try:
-                datagram = self._rx.recv(_RECV_BYTES, _DONTWAIT)
-            except BlockingIOError:
+            waited = self._spin(timeout) if self.poll else self._wait_and_read(timeout)
+            if waited is None:
                 return None, False
+            datagram = waited
         except OSError as exc:
             raise can.CanOperationError(f"uvcan recv on {self.channel!r}: {exc}") from exc
-        msg = decode_frame(datagram, self.channel, time.time(), self._preserve_timestamps)
+        frames = decode_datagram(datagram, self.channel, time.time(), self._preserve_timestamps)
+        msg = frames[0]
+        if len(frames) > 1:
+            self._rx_queue.extend(frames[1:])  # type: ignore[arg-type]  # None only alone
         if msg is None:
             self.rx_malformed += 1
         elif msg.is_fd and not self._fd:
-            self.rx_fd_ignored += 1
-            return None, False
+            self.rx_fd_on_classic += 1
         return msg, False
+
+    def _wait_and_read(self, timeout: float | None) -> bytes | None:
+        if not self._wait_readable(timeout):
+            return None
+        try:
+            return self._rx.recv(_RECV_BYTES, _DONTWAIT)
+        except BlockingIOError:
+            return None
+
+    def _spin(self, timeout: float | None) -> bytes | None:
+        """Polling mode: try the socket until a datagram is there or the time is up."""
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        recv = self._rx.recv
+        while True:
+            if self._pending:
+                with self._lock:
+                    self._flush_pending()
+            try:
+                return recv(_RECV_BYTES, _DONTWAIT)
+            except BlockingIOError:
+                if self._closed:
+                    raise UvcanStateError(
+                        f"uvcan recv on {self.channel!r}: bus is shut down") from None
+                if deadline is not None and time.perf_counter() >= deadline:
+                    return None
+            except OSError as exc:
+                raise can.CanOperationError(f"uvcan recv on {self.channel!r}: {exc}") from exc
 
     def shutdown(self) -> None:
         """Close the sockets and remove this bus's socket file (idempotent)."""

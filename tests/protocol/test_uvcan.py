@@ -38,6 +38,7 @@ from dualarm_hil.protocol.uvcan import (
     channel_dir,
     decode_frame,
     encode_frame,
+    polling_advice,
     socket_root,
 )
 
@@ -192,13 +193,66 @@ def test_invalid_frame_refused_with_frame_error(make_bus: BusFactory, name: str)
     assert receiver.recv(0.02) is None
 
 
-def test_classic_bus_ignores_and_counts_fd_frames(make_bus: BusFactory) -> None:
+def test_classic_bus_delivers_and_counts_fd_frames(make_bus: BusFactory) -> None:
+    """A tool opened without fd=True (can.viewer's default) still sees this bench's FD
+    traffic; it only cannot send FD itself."""
     sender, classic = make_bus(fd=True), make_bus(fd=False)
     sender.send(FRAMES["fd-64-brs-esi"])
     sender.send(FRAMES["classic-std"])
     received = drain(classic)
-    assert [m.arbitration_id for m in received] == [0x123]
-    assert classic.rx_fd_ignored == 1
+    assert [m.arbitration_id for m in received] == [FRAMES["fd-64-brs-esi"].arbitration_id,
+                                                    0x123]
+    assert received[0].is_fd and same_frame(received[0], FRAMES["fd-64-brs-esi"])
+    assert classic.rx_fd_on_classic == 1
+    with pytest.raises(UvcanFrameError):
+        classic.send(FRAMES["fd-64-brs-esi"])
+
+
+def test_a_batch_is_one_datagram_and_every_frame_arrives(make_bus: BusFactory) -> None:
+    sender, receiver = make_bus(), make_bus()
+    frames = list(FRAMES.values())
+    with sender.batch():
+        for msg in frames:
+            sender.send(msg)
+        assert receiver.recv(0.0) is None  # nothing goes out before the block ends
+    # one datagram in the receiver's socket: it is read once, the rest comes from memory
+    first = receiver.recv(1.0)
+    assert first is not None
+    assert len(receiver._rx_queue) == len(frames) - 1
+    received = [first, *drain(receiver)]
+    assert len(received) == len(frames)
+    assert all(same_frame(a, b) for a, b in zip(received, frames, strict=True))
+
+
+def test_a_truncated_batch_is_dropped_whole_and_counted(make_bus: BusFactory) -> None:
+    receiver = make_bus()
+    frames = [encode_frame(FRAMES["classic-std"], True), encode_frame(FRAMES["fd-64-brs-esi"],
+                                                                      True)]
+    datagram = b"".join(frames)[:-5]
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as raw:
+        raw.sendto(datagram, receiver.socket_path)
+        raw.sendto(frames[0], receiver.socket_path)
+    received = drain(receiver)
+    assert [m.arbitration_id for m in received] == [0x123]  # only the whole frame after it
+    assert receiver.rx_malformed == 1
+
+
+def test_polling_mode_receives_and_times_out(make_bus: BusFactory) -> None:
+    sender, receiver = make_bus(), make_bus(poll=True)
+    assert receiver.poll
+    started = time.perf_counter()
+    assert receiver.recv(0.02) is None
+    assert time.perf_counter() - started >= 0.02
+    threading.Timer(0.01, sender.send, (FRAMES["classic-std"],)).start()
+    msg = receiver.recv(2.0)
+    assert msg is not None and msg.arbitration_id == 0x123
+
+
+def test_polling_advice_names_the_cores() -> None:
+    cores = len(os.sched_getaffinity(0))
+    assert polling_advice(cores) is None
+    advice = polling_advice(cores + 1)
+    assert advice is not None and f"{cores} core(s)" in advice
 
 
 def classic_messages() -> st.SearchStrategy[can.Message]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shutil
@@ -75,8 +76,9 @@ def wait_for_new_socket(directory: Path, before: set[str], process: subprocess.P
         time.sleep(0.02)
 
 
-def run_logger(base_dir: str, log_path: Path, fd_flag: bool) -> str:
-    """Start can.logger, send TRAFFIC, stop it with SIGINT; return the log's text."""
+def run_logger(base_dir: str, log_path: Path, fd_flag: bool, batched: bool = False) -> str:
+    """Start can.logger, send TRAFFIC (frame by frame, or as one batch as the bench's own
+    processes do), stop it with SIGINT; return the log's text."""
     directory = channel_dir(CHANNEL, base_dir)
     before = sockets(directory)
     args = ["--fd"] if fd_flag else []
@@ -89,8 +91,9 @@ def run_logger(base_dir: str, log_path: Path, fd_flag: bool) -> str:
     try:
         wait_for_new_socket(directory, before, logger)
         with UserspaceVcanBus(CHANNEL, fd=True, base_dir=base_dir) as sender:
-            for msg in TRAFFIC:
-                sender.send(msg)
+            with sender.batch() if batched else contextlib.nullcontext():
+                for msg in TRAFFIC:
+                    sender.send(msg)
             time.sleep(0.3)
         logger.send_signal(signal.SIGINT)
         output, _ = logger.communicate(timeout=20)
@@ -103,9 +106,11 @@ def run_logger(base_dir: str, log_path: Path, fd_flag: bool) -> str:
     return log_path.read_text()
 
 
-def test_logger_records_fd_traffic_in_candump_format(base_dir: str, tmp_path: Path) -> None:
+@pytest.mark.parametrize("batched", [False, True], ids=["frame-by-frame", "batched"])
+def test_logger_records_fd_traffic_in_candump_format(base_dir: str, tmp_path: Path,
+                                                     batched: bool) -> None:
     log_path = tmp_path / "run.log"
-    text = run_logger(base_dir, log_path, fd_flag=True)
+    text = run_logger(base_dir, log_path, fd_flag=True, batched=batched)
     parsed = [LOG_LINE.fullmatch(line) for line in text.splitlines()]
     assert all(parsed), text
     lines = [(m.group(3), m.group(4), m.group(5)) for m in parsed if m]
@@ -116,9 +121,12 @@ def test_logger_records_fd_traffic_in_candump_format(base_dir: str, tmp_path: Pa
     assert [m.is_fd for m in read_back] == [m.is_fd for m in TRAFFIC]
 
 
-def test_logger_without_fd_flag_sees_only_classic_frames(base_dir: str, tmp_path: Path) -> None:
-    text = run_logger(base_dir, tmp_path / "classic.log", fd_flag=False)
-    assert [line.split()[2] for line in text.splitlines()] == ["123#0102FF"]
+def test_logger_without_fd_flag_sees_the_fd_frames_too(base_dir: str, tmp_path: Path) -> None:
+    """A tool opened without --fd (can.viewer's default) still shows the bench's FD frames."""
+    text = run_logger(base_dir, tmp_path / "classic.log", fd_flag=False, batched=True)
+    lines = [(m.group(3), m.group(4), m.group(5))
+             for m in map(LOG_LINE.fullmatch, text.splitlines()) if m]
+    assert lines == EXPECTED_LINES
 
 
 def test_player_replays_a_log(base_dir: str, tmp_path: Path) -> None:
