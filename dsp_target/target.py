@@ -542,7 +542,7 @@ class Target:
         if message is None:
             message = self._prepared[can_id] = codec.to_can_message(encoded)
         else:
-            message.data, message.dlc = data, len(data)
+            message.data, message.dlc = bytearray(data), len(data)
         try:
             self.bus.send(message)
         except can.CanError:  # a full or closed bus drops it, as a controller's TX overflow
