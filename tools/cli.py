@@ -29,6 +29,7 @@ COMMANDS: dict[str, str] = {
     "doctor": "dualarm_hil.host.run_commands:doctor",
     "faults": "dualarm_hil.host.run_commands:faults",
     "sweep": "dualarm_hil.host.sweep:sweep",
+    "campaign": "dualarm_hil.host.campaign.command:campaign",
 }
 
 USAGE_EXIT_CODE = 2
