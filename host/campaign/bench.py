@@ -18,13 +18,16 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import uuid
 import zipfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from distributed.diagnostics.plugin import WorkerPlugin
 
 STOP_GRACE_S = 10.0
 EXIT_INTERRUPTED = 130
@@ -32,13 +35,44 @@ EXIT_INTERRUPTED = 130
 
 @dataclass(frozen=True)
 class BenchTask:
-    """What a worker needs for one run: its key, configuration (TOML) and run directory."""
+    """What a worker needs for one run: its key, configuration (TOML) and run directory.
+
+    The run is ``dualarm-hil run --scenario RUN_DIR/scenario.toml`` on a fresh uvcan channel
+    (``channel``, or a random one).
+    """
 
     key: str
     config_toml: str
     run_dir: str
     gather: bool = False
     timeout_s: float = 900.0
+    channel: str = ""
+
+    def prepare(self, run_dir: Path) -> list[str]:
+        """Write the run's scenario file; return its command line."""
+        scenario = run_dir / "scenario.toml"
+        scenario.write_text(self.config_toml)
+        channel = self.channel or f"camp{uuid.uuid4().hex[:12]}"
+        return [sys.executable, "-m", "dualarm_hil", "run", "--scenario", str(scenario),
+                "--bus", f"uvcan:{channel}", "--out", str(run_dir), "--no-plot"]
+
+
+@dataclass(frozen=True)
+class CommandTask:
+    """A task whose command line is given whole (the sweep's ``dualarm-hil run`` lines)."""
+
+    key: str
+    args: tuple[str, ...]
+    run_dir: str
+    gather: bool = False
+    timeout_s: float = 900.0
+    env: dict[str, str] = field(default_factory=dict)
+
+    def prepare(self, run_dir: Path) -> list[str]:
+        return list(self.args)
+
+
+Task = BenchTask | CommandTask
 
 
 @dataclass
@@ -60,16 +94,13 @@ class BenchResult:
         return self.exit_code == EXIT_INTERRUPTED
 
 
-def run_bench(task: BenchTask) -> BenchResult:
+def run_bench(task: Task) -> BenchResult:
     """Run one bench in a fresh run directory and return its outcome (never raises for it)."""
     run_dir = Path(task.run_dir)
     if run_dir.exists():  # left by an attempt on a worker that was lost
         shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir(parents=True, exist_ok=True)
-    scenario = run_dir / "scenario.toml"
-    scenario.write_text(task.config_toml)
-    args = [sys.executable, "-m", "dualarm_hil", "run", "--scenario", str(scenario),
-            "--bus", f"uvcan:camp{uuid.uuid4().hex[:12]}", "--out", str(run_dir), "--no-plot"]
+    args = task.prepare(run_dir)
     started_s = time.perf_counter()
     code = run_process(args, run_dir / "run.log", task.timeout_s)
     summary = read_summary(run_dir)
@@ -83,6 +114,8 @@ def run_process(args: Sequence[str], log_path: Path, timeout_s: float) -> int | 
     """Run ``args`` with output to ``log_path``; None when it had to be stopped at the timeout."""
     with log_path.open("ab") as log:
         process = launch(args, log)
+    with _RUNNING_LOCK:
+        _RUNNING.add(process)
     try:
         return process.wait(timeout_s)
     except subprocess.TimeoutExpired:
@@ -91,6 +124,34 @@ def run_process(args: Sequence[str], log_path: Path, timeout_s: float) -> int | 
     except BaseException:  # the task is cancelled or the worker stops: take the run along
         stop_processes([process])
         raise
+    finally:
+        with _RUNNING_LOCK:
+            _RUNNING.discard(process)
+
+
+_RUNNING: set[subprocess.Popen[bytes]] = set()
+_RUNNING_LOCK = threading.Lock()
+
+
+def stop_running() -> None:
+    """Stop every run this process started that is still going (a worker closing)."""
+    with _RUNNING_LOCK:
+        running = [p for p in _RUNNING if p.poll() is None]
+    stop_processes(running)
+
+
+class BenchReaper(WorkerPlugin):
+    """Dask worker plugin: a worker that closes (cluster shut down, Ctrl-C of a LocalCluster
+    campaign) first stops the runs it started and their detached descendants."""
+
+    name = "dualarm-hil-bench-reaper"
+    idempotent = True
+
+    def setup(self, worker: Any) -> None:
+        """Nothing to set up."""
+
+    def teardown(self, worker: Any) -> None:
+        stop_running()
 
 
 def launch(args: Sequence[str], log: Any) -> subprocess.Popen[bytes]:

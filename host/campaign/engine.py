@@ -21,7 +21,7 @@ import uuid
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from dualarm_hil.host.campaign.bench import BenchResult, BenchTask, run_bench
+from dualarm_hil.host.campaign.bench import BenchReaper, BenchResult, Task, run_bench
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +49,7 @@ def open_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
 
     if scheduler is not None:
         with Client(scheduler, timeout="20s") as client:
+            _register(client)
             yield client
         return
     cluster = LocalCluster(
@@ -58,9 +59,14 @@ def open_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
     )
     try:
         with Client(cluster) as client:
+            _register(client)
             yield client
     finally:
         cluster.close()
+
+
+def _register(client: Any) -> None:
+    client.register_plugin(BenchReaper(), name=BenchReaper.name)
 
 
 def dashboard_link(client: Any) -> str | None:
@@ -79,7 +85,7 @@ def worker_threads(client: Any) -> int:
     return sum(int(w.get("nthreads", 1)) for w in workers.values())
 
 
-def run_tasks(client: Any, tasks: Sequence[BenchTask],
+def run_tasks(client: Any, tasks: Sequence[Task],
               on_result: Callable[[BenchResult], None]) -> None:
     """Submit every task and hand each result to ``on_result`` as it arrives.
 
@@ -99,7 +105,7 @@ def run_tasks(client: Any, tasks: Sequence[BenchTask],
             client.cancel([f for f in futures if not f.done()])
 
 
-def _outcome(future: Any, task: BenchTask) -> BenchResult:
+def _outcome(future: Any, task: Task) -> BenchResult:
     """The task's result, or an error result when its workers kept dying or it raised."""
     from distributed import KilledWorker
 
@@ -114,6 +120,6 @@ def _outcome(future: Any, task: BenchTask) -> BenchResult:
     return result
 
 
-def _error(task: BenchTask, reason: str) -> BenchResult:
+def _error(task: Task, reason: str) -> BenchResult:
     return BenchResult(task.key, None, reason.splitlines()[0] if reason else reason, None, 0.0,
                        "", task.run_dir)

@@ -8,13 +8,16 @@ whose parameters are all 0, means "no fault" at that point: the fault is omitted
 
 Every point is a ``dualarm-hil run`` subprocess (its own host–target pair) on its
 own channel ``uvcan:sweep-<id>-<point>`` with its own run directory
-``<out>/points/pNNN``; at most ``jobs`` run at once. The sweep writes
+``<out>/points/pNNN``, run as a task of the campaign engine (a Dask LocalCluster of
+``jobs`` single-thread workers, see ``host.campaign``): a sweep is a grid campaign. The
+modules: ``grid`` (the range grammar), ``runner`` (the points as engine tasks) and
+``report`` (the files below). The sweep writes
 
 * ``sweep.csv``: one row per point: the axis values (in their units), the RMS position
   error (mean and max over the joints, rad), late and missing commands, safe state
   entered (0/1) and its entries, exit code, channel and run directory;
 * ``heatmap.png``: 2-D: mean RMS position error (mrad) and safe-state entries per cell;
-  1-D: the same as lines;
+  1-D: the same as lines, also written as ``sweep.png`` (integer ticks for a count axis);
 * ``sweep.json``: the grid definition and the forwarded run options.
 
 Exit codes: 0 every point ran (a point's exit code 0 or 1 is its outcome, in the CSV);
@@ -24,26 +27,19 @@ interrupted (the children are stopped, the finished points are written).
 
 from __future__ import annotations
 
-import contextlib
-import csv
 import json
-import math
 import os
-import signal
-import subprocess
-import sys
 import time
 import uuid
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 from datetime import datetime, timezone
 from pathlib import Path
-from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 import click
 import numpy as np
 
+from dualarm_hil.host.campaign.command import sigterm_interrupts
 from dualarm_hil.host.sweep.grid import (
     MAX_AXES,
     MAX_VALUES_PER_AXIS,
@@ -57,358 +53,36 @@ from dualarm_hil.host.sweep.grid import (
     is_null_fault,
     parse_axis,
 )
+from dualarm_hil.host.sweep.report import (
+    grid_arrays,
+    plot_sweep,
+    summary_table,
+    use_log_scale,
+    write_csv,
+)
+from dualarm_hil.host.sweep.runner import (
+    POINT_OUTCOME_CODES,
+    PointResult,
+    SweepRunner,
+    Task,
+    _floats,
+    make_tasks,
+    run_options,
+    safe_state_entries,
+)
 
 if TYPE_CHECKING:
     from dualarm_hil.host.config import RunConfig
 
 EXIT_OK, EXIT_POINT_FAILED, EXIT_INTERRUPTED = 0, 3, 130
-POINT_OUTCOME_CODES = (0, 1)  # completed, or completed with the safe state entered
-STOP_GRACE_S = 10.0
 
-__all__ = ["MAX_AXES", "MAX_VALUES_PER_AXIS", "RANGE_GRAMMAR", "Axis", "Grid", "Point",
-           "SweepError", "SweepSpecError", "expand_grid", "is_null_fault", "parse_axis"]
-
-# --------------------------------------------------------------------------- running
-@dataclass(frozen=True)
-class Task:
-    """One point to run: its command line, channel and run directory."""
-
-    point: Point
-    args: tuple[str, ...]
-    channel: str
-    run_dir: Path
+__all__ = ["MAX_AXES", "MAX_VALUES_PER_AXIS", "POINT_OUTCOME_CODES", "RANGE_GRAMMAR", "Axis",
+           "Grid", "Point", "PointResult", "SweepError", "SweepRunner", "SweepSpecError", "Task",
+           "expand_grid", "grid_arrays", "is_null_fault", "make_tasks", "parse_axis",
+           "plot_sweep", "run_options", "safe_state_entries", "summary_table", "sweep",
+           "use_log_scale", "write_csv"]
 
 
-@dataclass
-class PointResult:
-    """The outcome of one point: exit code and the run's summary.json (None if absent)."""
-
-    task: Task
-    exit_code: int
-    wall_time_s: float
-    summary: dict[str, Any] | None
-
-    def row(self, grid: Grid) -> dict[str, Any]:
-        """The CSV row of this point."""
-        summary = self.summary or {}
-        rms = _floats(summary.get("rms_position_error_rad"))
-        peak = _floats(summary.get("max_position_error_rad"))
-        row: dict[str, Any] = {"point": self.task.point.index}
-        row.update(zip(grid.columns(), self.task.point.values, strict=True))
-        row.update(
-            faults=";".join(self.task.point.faults),
-            rms_position_error_mean_rad=float(np.mean(rms)) if rms.size else math.nan,
-            rms_position_error_max_rad=float(np.max(rms)) if rms.size else math.nan,
-            max_position_error_max_rad=float(np.max(peak)) if peak.size else math.nan,
-            late_commands=summary.get("late_commands", ""),
-            missing_commands=summary.get("missing_commands", ""),
-            safe_state=int(summary.get("safe_state") is not None),
-            safe_state_entries=safe_state_entries(summary),
-            exit_code=self.exit_code,
-            wall_time_s=round(self.wall_time_s, 3),
-            channel=self.task.channel,
-            run_dir=str(self.task.run_dir),
-        )
-        return row
-
-
-def _floats(values: Any) -> np.ndarray:
-    """The finite-or-NaN floats of a summary list (None → NaN); empty if absent."""
-    if not isinstance(values, list):
-        return np.zeros(0)
-    return np.array([math.nan if v is None else float(v) for v in values])
-
-
-def safe_state_entries(summary: dict[str, Any]) -> int:
-    """How often the run entered the safe state."""
-    events = summary.get("safe_state_events")
-    if isinstance(events, list):
-        return sum(1 for event in events if event.get("event") == "enter")
-    return int(summary.get("safe_state") is not None)
-
-
-def run_options(scenario: str, options: dict[str, Any]) -> list[str]:
-    """``run`` options forwarded to every point (None values are left out)."""
-    args = ["--scenario", scenario]
-    for name, value in options.items():
-        if value is not None:
-            args += [f"--{name}", str(value)]
-    return args
-
-
-def make_tasks(grid: Grid, forwarded: Sequence[str], out_dir: Path, sweep_id: str) -> list[Task]:
-    """One task per point: ``dualarm-hil run`` on ``uvcan:sweep-<id>-<point>`` into points/pNNN."""
-    tasks = []
-    for point in grid.points:
-        channel = f"sweep-{sweep_id}-{point.index:03d}"
-        run_dir = out_dir / "points" / f"p{point.index:03d}"
-        args = [sys.executable, "-m", "dualarm_hil", "run", *forwarded, "--bus", f"uvcan:{channel}",
-                "--out", str(run_dir), "--no-plot"]
-        for spec in point.faults:
-            args += ["--fault", spec]
-        tasks.append(Task(point, tuple(args), channel, run_dir))
-    return tasks
-
-
-@dataclass
-class _Running:
-    task: Task
-    process: subprocess.Popen[bytes]
-    started_s: float
-
-
-def _descendants(pid: int) -> set[int]:
-    """Every live descendant of ``pid`` (from /proc; empty where it is unavailable)."""
-    found: set[int] = set()
-    stack = [pid]
-    while stack:
-        for task_dir in Path(f"/proc/{stack.pop()}/task").glob("*"):
-            with contextlib.suppress(OSError, ValueError):
-                children = {int(c) for c in (task_dir / "children").read_text().split()}
-                stack.extend(children - found)
-                found |= children
-    return found
-
-
-def _signal(pid: int, sig: signal.Signals, group: bool) -> None:
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        if group:
-            os.killpg(pid, sig)
-        else:
-            os.kill(pid, sig)
-
-
-def stop_processes(processes: Sequence[subprocess.Popen[bytes]],
-                   grace_s: float = STOP_GRACE_S) -> None:
-    """SIGTERM each process group (``run`` then stops its target), wait, then SIGKILL what is left.
-
-    The targets live in their own sessions, so their pids are collected from /proc first
-    and killed too if still alive after the grace time.
-    """
-    tree = {p.pid: _descendants(p.pid) for p in processes}
-    for process in processes:
-        _signal(process.pid, signal.SIGTERM, group=True)
-    deadline = time.monotonic() + grace_s
-    for process in processes:
-        try:
-            process.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            tree[process.pid] |= _descendants(process.pid)
-            _signal(process.pid, signal.SIGKILL, group=True)
-            process.wait()
-    for pids in tree.values():
-        for pid in pids:
-            _signal(pid, signal.SIGKILL, group=False)
-
-
-def _launch(task: Task) -> subprocess.Popen[bytes]:
-    from dualarm_hil.host.target_proc import _die_with_parent
-
-    task.run_dir.mkdir(parents=True, exist_ok=True)
-    with (task.run_dir / "run.log").open("ab") as log:
-        return subprocess.Popen(
-            task.args, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-            start_new_session=True,  # Ctrl-C reaches the sweep only; it stops the children
-            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
-        )
-
-
-def _read_summary(run_dir: Path) -> dict[str, Any] | None:
-    try:
-        summary = json.loads((run_dir / "summary.json").read_text())
-    except (OSError, ValueError):
-        return None
-    return summary if isinstance(summary, dict) else None
-
-
-@dataclass
-class SweepRunner:
-    """Runs tasks as child processes, at most ``jobs`` at once; ``results`` fills as they end."""
-
-    jobs: int
-    on_done: Callable[[PointResult, int, int], None] = lambda result, done, total: None
-    launch: Callable[[Task], subprocess.Popen[bytes]] = _launch
-    poll_s: float = 0.05
-    results: list[PointResult] = field(default_factory=list)
-
-    def run(self, tasks: Sequence[Task]) -> list[PointResult]:
-        """Run every task; on an exception (Ctrl-C, SIGTERM) stop the running children first."""
-        pending = list(reversed(tasks))
-        running: list[_Running] = []
-        try:
-            while pending or running:
-                while pending and len(running) < self.jobs:
-                    task = pending.pop()
-                    running.append(_Running(task, self.launch(task), time.monotonic()))
-                running = [r for r in running if not self._finished(r, len(tasks))]
-                time.sleep(self.poll_s)
-        finally:
-            stop_processes([r.process for r in running if r.process.poll() is None])
-        return self.results
-
-    def _finished(self, entry: _Running, total: int) -> bool:
-        code = entry.process.poll()
-        if code is None:
-            return False
-        result = PointResult(entry.task, code, time.monotonic() - entry.started_s,
-                             _read_summary(entry.task.run_dir))
-        self.results.append(result)
-        self.on_done(result, len(self.results), total)
-        return True
-
-
-@contextlib.contextmanager
-def _sigterm_interrupts() -> Iterator[None]:
-    """SIGTERM raises KeyboardInterrupt, so the children are stopped as on Ctrl-C."""
-    def interrupt(signum: int, frame: FrameType | None) -> None:
-        raise KeyboardInterrupt(signal.Signals(signum).name)
-
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-# --------------------------------------------------------------------------- outputs
-def write_csv(grid: Grid, results: Sequence[PointResult], path: Path) -> Path:
-    """sweep.csv: one row per finished point, in grid order."""
-    rows = [r.row(grid) for r in sorted(results, key=lambda r: r.task.point.index)]
-    fields = ["point", *grid.columns(), "faults", "rms_position_error_mean_rad",
-              "rms_position_error_max_rad", "max_position_error_max_rad", "late_commands",
-              "missing_commands", "safe_state", "safe_state_entries", "exit_code", "wall_time_s",
-              "channel", "run_dir"]
-    with path.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
-    return path
-
-
-def grid_arrays(grid: Grid, results: Sequence[PointResult]) -> dict[str, np.ndarray]:
-    """Per-point metrics on the grid's shape, axis 2 first (rows) when 2-D.
-
-    NaN where a point is missing or could not run (exit code other than 0 or 1: its
-    errors are not a measurement of the fault).
-    """
-    shape = tuple(reversed(grid.shape))
-    arrays = {name: np.full(shape, math.nan) for name in
-              ("rms_mean_rad", "rms_max_rad", "safe_entries", "late", "exit_code")}
-    for result in results:
-        row = result.row(grid)
-        cell = tuple(reversed(result.task.point.coords))
-        arrays["exit_code"][cell] = row["exit_code"]
-        if result.exit_code not in POINT_OUTCOME_CODES or result.summary is None:
-            continue
-        arrays["rms_mean_rad"][cell] = row["rms_position_error_mean_rad"]
-        arrays["rms_max_rad"][cell] = row["rms_position_error_max_rad"]
-        arrays["safe_entries"][cell] = row["safe_state_entries"]
-        arrays["late"][cell] = row["late_commands"] if row["late_commands"] != "" else math.nan
-    return arrays
-
-
-def use_log_scale(values: np.ndarray) -> bool:
-    """Log colour/axis scale when the finite positive values span a decade or more."""
-    positive = values[np.isfinite(values) & (values > 0)]
-    return positive.size > 1 and float(positive.max() / positive.min()) >= 10.0
-
-
-def plot_sweep(grid: Grid, results: Sequence[PointResult], path: Path, title: str) -> Path:
-    """heatmap.png: 2-D heat maps of mean RMS position error and safe-state entries, 1-D lines."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    arrays = grid_arrays(grid, results)
-    fig = _heatmaps(plt, grid, arrays) if len(grid.axes) == 2 else _lines(plt, grid, arrays)
-    fig.suptitle(title, fontsize=11)
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
-def _heatmaps(plt: Any, grid: Grid, arrays: dict[str, np.ndarray]) -> Any:
-    from matplotlib.colors import LogNorm, Normalize
-
-    x_axis, y_axis = grid.axes
-    error_mrad = arrays["rms_mean_rad"] * 1e3
-    fig, (ax_err, ax_safe) = plt.subplots(1, 2, figsize=(12, 5))
-    finite = error_mrad[np.isfinite(error_mrad)]
-    norm = (LogNorm(vmin=finite[finite > 0].min(), vmax=finite.max()) if use_log_scale(error_mrad)
-            else Normalize(vmin=finite.min() if finite.size else 0, vmax=finite.max()
-                           if finite.size else 1))
-    panels = (
-        (ax_err, error_mrad, "viridis", norm, "mean RMS position error (mrad)", "{:.3g}"),
-        (ax_safe, arrays["safe_entries"], "Reds",
-         Normalize(vmin=0, vmax=max(1.0, float(np.nanmax(arrays["safe_entries"], initial=0)))),
-         "safe-state entries", "{:.0f}"),
-    )
-    for ax, values, cmap_name, cell_norm, label, fmt in panels:
-        cmap = plt.get_cmap(cmap_name).with_extremes(bad="lightgrey")
-        image = ax.imshow(np.ma.masked_invalid(values), origin="lower", aspect="auto",
-                          cmap=cmap, norm=cell_norm)
-        fig.colorbar(image, ax=ax, label=label)
-        _annotate(ax, values, arrays["exit_code"], fmt, cmap, cell_norm)
-        ax.set_xticks(range(len(x_axis.values)), [f"{v:.3g}" for v in x_axis.values])
-        ax.set_yticks(range(len(y_axis.values)), [f"{v:.3g}" for v in y_axis.values])
-        ax.set_xlabel(x_axis.label)
-        ax.set_ylabel(y_axis.label)
-        ax.set_title(label, fontsize=10)
-    return fig
-
-
-def _annotate(ax: Any, values: np.ndarray, exit_codes: np.ndarray, fmt: str, cmap: Any,
-              norm: Any) -> None:
-    for (row, col), value in np.ndenumerate(values):
-        if not np.isfinite(value):
-            code = exit_codes[row, col]
-            text = "n/a" if not np.isfinite(code) else f"exit {code:.0f}"
-            ax.text(col, row, text, ha="center", va="center", fontsize=8)
-            continue
-        red, green, blue, _ = cmap(norm(value))
-        dark = 0.299 * red + 0.587 * green + 0.114 * blue < 0.5
-        ax.text(col, row, fmt.format(value), ha="center", va="center", fontsize=8,
-                color="white" if dark else "black")
-
-
-def _lines(plt: Any, grid: Grid, arrays: dict[str, np.ndarray]) -> Any:
-    (axis,) = grid.axes
-    fig, (ax_err, ax_safe) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    ax_err.plot(axis.values, arrays["rms_mean_rad"] * 1e3, "o-", label="mean over joints")
-    ax_err.plot(axis.values, arrays["rms_max_rad"] * 1e3, "s--", label="max over joints")
-    if use_log_scale(arrays["rms_max_rad"]):
-        ax_err.set_yscale("log")
-    ax_err.set_ylabel("RMS position error (mrad)")
-    ax_err.legend(fontsize=8)
-    ax_safe.plot(axis.values, arrays["safe_entries"], "o-", color="tab:red")
-    ax_safe.set_ylabel("safe-state entries")
-    ax_safe.set_xlabel(axis.label)
-    for ax in (ax_err, ax_safe):
-        ax.grid(True, alpha=0.3)
-    return fig
-
-
-def summary_table(grid: Grid, results: Sequence[PointResult]) -> str:
-    """One line per point: axis values, RMS errors (mrad), counters, exit code."""
-    heads = [axis.label for axis in grid.axes]
-    widths = [max(12, len(h)) for h in heads]
-    lines = ["  ".join(f"{h:>{w}}" for h, w in zip(heads, widths, strict=True))
-             + f"  {'mean RMS (mrad)':>15}  {'max RMS (mrad)':>14}  {'late':>6}  {'missing':>7}"
-             f"  {'safe':>4}  {'exit':>4}"]
-    for result in sorted(results, key=lambda r: r.task.point.index):
-        row = result.row(grid)
-        cells = "  ".join(f"{v:>{w}.4g}" for v, w in zip(result.task.point.values, widths,
-                                                         strict=True))
-        lines.append(f"{cells}  {row['rms_position_error_mean_rad'] * 1e3:>15.3f}  "
-                     f"{row['rms_position_error_max_rad'] * 1e3:>14.3f}  "
-                     f"{row['late_commands']!s:>6}  {row['missing_commands']!s:>7}  "
-                     f"{row['safe_state_entries']:>4}  {row['exit_code']:>4}")
-    return "\n".join(lines)
-
-
-# --------------------------------------------------------------------------- the command
 def _progress_line(result: PointResult, done: int, total: int, started_s: float) -> str:
     point = result.task.point
     values = " ".join(f"{v:.4g}" for v in point.values)
@@ -447,6 +121,8 @@ def _write_outputs(grid: Grid, results: Sequence[PointResult], out_dir: Path,
     write_csv(grid, results, out_dir / "sweep.csv")
     if results:
         plot_sweep(grid, results, out_dir / "heatmap.png", title)
+        if len(grid.axes) == 1:
+            plot_sweep(grid, results, out_dir / "sweep.png", title)
 
 
 def _sweep_dir(out: Path | None, sweep_id: str) -> Path:
@@ -499,7 +175,7 @@ def sweep(fault_specs: tuple[str, ...], scenario: str, jobs: int | None, out: Pa
              f"{config.duration_s:g} s, seed {config.seed}"
              + (f", fixed: {', '.join(grid.fixed)}" if grid.fixed else ""))
     try:
-        with _sigterm_interrupts():
+        with sigterm_interrupts():
             runner.run(tasks)
     except KeyboardInterrupt:
         _write_outputs(grid, runner.results, out_dir, title)
@@ -508,7 +184,8 @@ def sweep(fault_specs: tuple[str, ...], scenario: str, jobs: int | None, out: Pa
         return EXIT_INTERRUPTED
     _write_outputs(grid, runner.results, out_dir, title)
     click.echo(summary_table(grid, runner.results))
-    click.echo(f"sweep.csv: {out_dir / 'sweep.csv'}\nheatmap:   {out_dir / 'heatmap.png'}")
+    click.echo(f"sweep.csv: {out_dir / 'sweep.csv'}\nheatmap:   {out_dir / 'heatmap.png'}"
+               + (f"\nsweep:     {out_dir / 'sweep.png'}" if len(grid.axes) == 1 else ""))
     click.echo(f"wall time: {time.monotonic() - started_s:.1f} s for {len(tasks)} runs", err=True)
     failed = [r for r in runner.results if r.exit_code not in POINT_OUTCOME_CODES or not r.summary]
     for result in failed:

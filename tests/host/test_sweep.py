@@ -403,3 +403,15 @@ def test_ctrl_c_stops_every_run_and_target(tmp_path: Path) -> None:
         time.sleep(0.1)
     assert not [pid for pid in seen if alive(pid)]
     assert (out / "sweep.csv").is_file()
+
+
+@pytest.mark.parametrize(("values", "count"), [([0.0, 1.0, 4.0], True), ([0.0, 0.5, 1.0], False)],
+                         ids=["counts", "fractions"])
+def test_count_axes_get_integer_ticks(values: list[float], count: bool, tmp_path: Path) -> None:
+    from dualarm_hil.host.sweep.report import is_count_axis
+
+    assert is_count_axis(values) is count
+    grid = expand_grid(["corrupt=0.01,bits=1..3:3"] if count else ["drop=0..0.1:3"])
+    results = [_result(grid, i, [1e-3 * (i + 1)] * 8, safe_events=i) for i in range(3)]
+    path = plot_sweep(grid, results, tmp_path / "sweep.png", "t")
+    assert matplotlib.image.imread(path).shape[1] > 300
