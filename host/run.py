@@ -97,7 +97,8 @@ def target_options(config: RunConfig, spec: BusSpec, clock: Clock) -> list[str]:
 
 
 def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
-               target: ManagedTarget | None, channel: str, babbler: Babbler | None) -> Host:
+               target: ManagedTarget | None, channel: str, babbler: Babbler | None,
+               gui: bool = False) -> Host:
     """Plant, drive, resolvers, trajectory, faults and logs of the host, from the configuration."""
     from dualarm_hil.host.drives import make_drive
     from dualarm_hil.host.plant import PlantConfig
@@ -108,7 +109,7 @@ def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
     plant = task.make_plant(PlantConfig(
         period_s=config.period_s, substeps=config.substeps,
         uncertainty_factor=1.0 + config.uncertainty,
-        payload_kg=(config.payload_kg[0], config.payload_kg[1]),
+        payload_kg=(config.payload_kg[0], config.payload_kg[1]), gui=gui,
     ), run_dir)
     plant.reset(seed=config.seed)
     machine = Machine(plant, make_drive(config.drive), Resolvers(seed=config.seed))
@@ -217,7 +218,7 @@ def with_start_time(config: RunConfig) -> RunConfig:
 
 
 def execute_run(config: RunConfig, out: Path | None = None, progress: bool = True,
-                plot: bool = True, with_target: bool = True) -> RunResult:
+                plot: bool = True, with_target: bool = True, gui: bool = False) -> RunResult:
     """Run the bench once; never raises for a run-time failure (it is in the exit code)."""
     config = with_start_time(config.validate())
     spec = parse_bus(config)
@@ -240,7 +241,8 @@ def execute_run(config: RunConfig, out: Path | None = None, progress: bool = Tru
                                            run_dir / "target.log",
                                            ready_timeout_s=config.start_timeout_s)
                     target.start()
-                host = build_host(config, bus, clock, run_dir, target, spec.channel, babbler)
+                host = build_host(config, bus, clock, run_dir, target, spec.channel, babbler,
+                                  gui)
                 host.arm_target(timeout_s=config.start_timeout_s)
                 clock.warm_up(host)
                 exit_code, reason, complete = _loop(config, host, progress)

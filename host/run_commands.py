@@ -60,6 +60,11 @@ def _run_options(command: Any) -> Any:
                      help="Bus-log format: log (candump -L, default), asc, blf, mf4; or a file "
                           "name in the run directory whose suffix gives it (can.blf)."),
         click.option("--plot/--no-plot", default=True, show_default=True, help="Draw the PNGs."),
+        click.option("--mcap", "mcap", is_flag=True,
+                     help="Also export the run as RUN_DIR/run.mcap (see `dualarm-hil export`)."),
+        click.option("--gui", "gui", is_flag=True,
+                     help="Show the plant in PyBullet's GUI (needs a display; untested where "
+                          "there is none)."),
         click.option("--json", "as_json", is_flag=True, help="Print summary.json on stdout."),
     ]
     for option in reversed(options):
@@ -88,12 +93,18 @@ def _execute(scenario: str, out: Path | None, plot: bool, as_json: bool,
              with_target: bool, overrides: dict[str, Any]) -> int:
     from dualarm_hil.host.run import execute_run, summary_table
 
+    mcap, gui = bool(overrides.pop("mcap", False)), bool(overrides.pop("gui", False))
     try:
         config = build_config(scenario, overrides)
         result = execute_run(config, out=out, progress=not as_json and sys.stderr.isatty(),
-                             plot=plot, with_target=with_target)
+                             plot=plot, with_target=with_target, gui=gui)
     except ConfigError as error:
         raise click.UsageError(str(error)) from error
+    if mcap and result.summary.get("ticks"):
+        from dualarm_hil.host.export import export_mcap, summary_line
+
+        path = result.run_dir / "run.mcap"
+        click.echo(summary_line(export_mcap(result.run_dir, path), path), err=as_json)
     if as_json:
         click.echo(json.dumps(result.summary, indent=2))
     else:

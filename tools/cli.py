@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "compare": "dualarm_hil.host.run_commands:compare",
     "doctor": "dualarm_hil.host.run_commands:doctor",
     "faults": "dualarm_hil.host.run_commands:faults",
+    "export": "dualarm_hil.host.export:export",
     "sweep": "dualarm_hil.host.sweep:sweep",
     "campaign": "dualarm_hil.host.campaign.command:campaign",
 }
