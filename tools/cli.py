@@ -29,6 +29,7 @@ COMMANDS: dict[str, str] = {
     "doctor": "dualarm_hil.host.run_commands:doctor",
     "faults": "dualarm_hil.host.run_commands:faults",
     "export": "dualarm_hil.host.export:export",
+    "render": "dualarm_hil.host.render:render",
     "sweep": "dualarm_hil.host.sweep:sweep",
     "campaign": "dualarm_hil.host.campaign.command:campaign",
 }
