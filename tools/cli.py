@@ -30,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "faults": "dualarm_hil.host.run_commands:faults",
     "export": "dualarm_hil.host.export:export",
     "render": "dualarm_hil.host.render:render",
+    "watch": "dualarm_hil.tools.watch:watch",
     "sweep": "dualarm_hil.host.sweep:sweep",
     "campaign": "dualarm_hil.host.campaign.command:campaign",
 }
