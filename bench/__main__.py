@@ -8,6 +8,7 @@ lockstep   5 × 10 s simulated of the default scenario + 3 s under cProfile     
 wallclock  60 s at 1 kHz, 30 s at 2 kHz, 2 s with the default watchdog           ~2 min
 budget     ``dualarm-hil budget --json`` (n = 2, 4, 8 at 1 ms)                      ~2 s
 scaling    plant/law per joint count; 1, 2, 4 scenarios at once (3 s each)         ~1 min
+accuracy   plant vs a fine reference (2 s closed loop, 3 schemes); arrival error   ~1 min
 =========  =====================================================================  =======
 
 Writes bench/results.json (every figure and the machine) and the generated part of
@@ -28,7 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench import floor, lockstep, scaling, wallclock
+from bench import accuracy, floor, lockstep, scaling, wallclock
 from bench.report import (
     BenchError,
     goal_rows,
@@ -39,7 +40,7 @@ from bench.report import (
     text_table,
 )
 
-PARTS = ("floor", "lockstep", "wallclock", "budget", "scaling")
+PARTS = ("floor", "lockstep", "wallclock", "budget", "scaling", "accuracy")
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS_PATH = Path(__file__).with_name("results.json")
 BENCHMARKS_PATH = ROOT / "BENCHMARKS.md"
@@ -94,6 +95,9 @@ def run_parts(parts: tuple[str, ...], workdir: Path, quick: bool) -> dict[str, A
                 counts, duration = ((1, 2), 1.0) if quick else (scaling.SCENARIO_COUNTS,
                                                                  scaling.SCENARIO_DURATION_S)
                 results["scaling"] = scaling.run(workdir / "scaling", counts, duration)
+            elif part == "accuracy":
+                results["accuracy"] = accuracy.run(workdir / "accuracy", 0.3 if quick else
+                                                   accuracy.DURATION_S)
         except (BenchError, subprocess.SubprocessError, OSError, KeyError, ValueError) as error:
             results[part] = {"error": f"{type(error).__name__}: {error}"}
         print(f"bench: {part} done in {time.perf_counter() - part_started:.0f} s",

@@ -1,10 +1,10 @@
 """Lock-step speed: the default scenario over uvcan, logging on, plots off.
 
-``RUNS`` runs of ``DURATION_S`` simulated seconds, one after the other, each in a fresh
-process (:mod:`bench.runner`): wall time per tick of the loop (median of the runs), the
-real-time factor Ts / tick time, the ratio tick time / floor, CPU per tick of host and
-target, peak RSS of both. Then one shorter run under cProfile (host and target) whose top
-items go into the report.
+``RUNS`` runs of ``DURATION_S`` simulated seconds, each in a fresh process
+(:mod:`bench.runner`), interleaved with as many in uvcan's polling mode: wall time per
+tick of the loop (median of the runs), the real-time factor Ts / tick time, the ratio
+tick time / floor, CPU per tick of host and target, peak RSS of both. Then one shorter
+run under cProfile (host and target) whose top items go into the report.
 """
 
 from __future__ import annotations
@@ -92,12 +92,36 @@ def profile(workdir: Path, duration_s: float = PROFILE_DURATION_S) -> dict[str, 
     return result
 
 
+#: The environment of the polling-mode runs (host and target spin on uvcan).
+POLLING_ENV = {"DUALARM_UVCAN_POLL": "1"}
+
+
+def interleaved_runs(workdir: Path, runs: int, duration_s: float
+                     ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """``runs`` blocking and ``runs`` polling-mode runs, alternating (the order flips each
+    round), so that the machine's other load hits both alike."""
+    blocking: list[dict[str, Any]] = []
+    polling: list[dict[str, Any]] = []
+    for i in range(runs):
+        order = ("block", "poll") if i % 2 == 0 else ("poll", "block")
+        for mode in order:
+            extra = {"env": POLLING_ENV} if mode == "poll" else {}
+            figures = launch(spec(f"{mode}{i}", duration_s, **extra),
+                             workdir / f"{mode}{i}").wait(RUN_TIMEOUT_S)
+            (polling if mode == "poll" else blocking).append(figures)
+    return blocking, polling
+
+
 def run(workdir: Path, floor_us: float, runs: int = RUNS, duration_s: float = DURATION_S,
         with_profile: bool = True) -> dict[str, Any]:
-    """The lock-step part of the benchmark."""
+    """The lock-step part of the benchmark: blocking and polling mode, interleaved."""
+    from dualarm_hil.protocol.uvcan import polling_advice
+
     started = time.perf_counter()
-    figures = timed_runs(workdir, runs, duration_s)
+    figures, polling = interleaved_runs(workdir, runs, duration_s)
     result = aggregate(figures, floor_us)
+    result["polling"] = aggregate(polling, floor_us)
+    result["polling"]["advice"] = polling_advice(2)
     if with_profile:
         result["profile"] = profile(workdir)
     result["elapsed_s"] = round(time.perf_counter() - started, 1)

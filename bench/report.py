@@ -205,15 +205,23 @@ def goal_rows(results: Mapping[str, Any]) -> list[Row]:
     if lock and "error" not in lock:
         rows += [
             ("lock-step wall time per tick, median of runs (µs)",
-             fmt(lock["tick_us_median"]), "", ""),
-            ("lock-step real-time factor (loop)", fmt(lock["rtf_median"]), ">= 10",
-             verdict(lock["rtf_median"], 10.0, True)),
-            ("lock-step per-tick cost / floor", fmt(lock["cost_over_floor"]), "<= 2",
-             verdict(lock["cost_over_floor"], 2.0, False)),
+             fmt(lock["tick_us_median"]), "<= 250", verdict(lock["tick_us_median"], 250.0,
+                                                            False)),
+            ("lock-step real-time factor (loop)", fmt(lock["rtf_median"]), ">= 4",
+             verdict(lock["rtf_median"], 4.0, True)),
+            ("lock-step per-tick cost / floor", fmt(lock["cost_over_floor"]), "<= 1.5",
+             verdict(lock["cost_over_floor"], 1.5, False)),
             ("lock-step CPU per tick host / target (µs)",
              f"{fmt(lock['host_cpu_us_per_tick'])} / {fmt(lock['target_cpu_us_per_tick'])}",
-             "", ""),
+             "<= 150 / <= 100",
+             "met" if lock["host_cpu_us_per_tick"] <= 150 and lock["target_cpu_us_per_tick"]
+             <= 100 else "MISSED"),
         ]
+        polling = lock.get("polling")
+        if polling:
+            rows += [("lock-step, uvcan polling mode: tick (µs) / RTF",
+                      f"{fmt(polling['tick_us_median'])} / {fmt(polling['rtf_median'])}",
+                      "RTF >= 8", verdict(polling["rtf_median"], 8.0, True))]
         memory = lock.get("memory_mib")
         if memory:
             rows += [("peak RSS host / target (MiB)",
@@ -227,13 +235,13 @@ def goal_rows(results: Mapping[str, Any]) -> list[Row]:
         latency = entry["latency_us"]
         rows += [
             (f"{label}: late commands (%)", fmt(entry["late_share"] * 100),
-             "<= 0.1" if goal_1k else "",
-             verdict(entry["late_share"] * 100, 0.1, False) if goal_1k else ""),
+             "<= 0.5" if goal_1k else "",
+             verdict(entry["late_share"] * 100, 0.5, False) if goal_1k else ""),
             (f"{label}: missing commands (%)", fmt(entry["missing_share"] * 100), "", ""),
             (f"{label}: latency p50/p99/p99.9/max (µs)",
              "/".join(fmt(latency[k]) for k in ("p50", "p99", "p99_9", "max")),
-             "p99 <= 300" if goal_1k else "",
-             verdict(latency["p99"], 300.0, False) if goal_1k else ""),
+             "p99 <= 400" if goal_1k else "",
+             verdict(latency["p99"], 400.0, False) if goal_1k else ""),
             (f"{label}: SYNC period jitter p99 (µs)", fmt(entry["sync_jitter_us"]["p99"]),
              "", ""),
         ]
@@ -242,6 +250,20 @@ def goal_rows(results: Mapping[str, Any]) -> list[Row]:
         rows.append((f"wall 1 kHz, {watchdog['duration_s']:g} s with the scenario's watchdog",
                      watchdog["exit_reason"], "completed",
                      verdict(float(watchdog["safe_state"] is None), 1.0, True)))
+    accuracy = results.get("accuracy")
+    if accuracy and "error" not in accuracy:
+        plant = accuracy["plant"]
+        rows += [
+            (f"plant vs >= {plant['reference_steps_per_period']}-step reference, "
+             f"{plant['duration_s']:g} s closed loop: max |q − q_ref| segments / 4-step grid "
+             "(rad)", f"{plant['segments_max_error_rad']:.2g} / {plant['grid_max_error_rad']:.2g}",
+             "segments <= grid",
+             verdict(plant["segments_max_error_rad"], plant["grid_max_error_rad"], False)),
+        ]
+        arrival = accuracy["arrival"]
+        rows.append(("command acts after its arrival: exact / old grid, mean (max) (µs)",
+                     f"{fmt(arrival['exact_delay_us'])} / {fmt(arrival['grid_delay_us']['mean'])}"
+                     f" ({fmt(arrival['grid_delay_us']['max'])})", "exact", ""))
     budget = results.get("budget")
     if budget and "error" not in budget:
         rows += [

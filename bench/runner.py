@@ -19,7 +19,8 @@ older sources, for an A/B of target versions under the same host), ``source_dir`
 A/B of a patched copy of the sources), ``realtime_priority`` (optional: SCHED_FIFO for the
 host when permitted; the target inherits it — the measured effect of a proposal),
 ``host_cpus`` (optional: the host's CPU affinity), ``target_scheduling`` (optional:
-{"priority", "cpus"} given to the target's TargetConfig through a launcher).
+{"priority", "cpus"} given to the target's TargetConfig through a launcher), ``env``
+(optional: extra environment of host and target, e.g. ``DUALARM_UVCAN_POLL=1``).
 """
 
 from __future__ import annotations
@@ -265,11 +266,12 @@ class Launched:
         self.spec_path.write_text(json.dumps(self.spec))
         self.log_path = workdir / "runner.log"
         source_dir = spec.get("source_dir") or Path(__file__).resolve().parent.parent
+        env = {**os.environ, **spec.get("env", {})}
         with self.log_path.open("wb") as log:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "bench.runner", str(self.spec_path)],
                 stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                cwd=source_dir,
+                cwd=source_dir, env=env,
             )
 
     def wait(self, timeout_s: float) -> dict[str, Any]:

@@ -166,11 +166,14 @@ class _StopFlag:
 @click.option("--realtime-priority", type=click.IntRange(0, 99), default=0, show_default=True,
               help="SCHED_FIFO priority of the loop where permitted (0: normal scheduling).")
 @click.option("--cpus", default="", help="CPUs the loop may run on, e.g. 1 or 0,1 (default: any).")
+@click.option("--wake-before-sync-us", type=click.FloatRange(0.0, 1e6), default=0.0,
+              show_default=True,
+              help="Block until this long before the next SYNC is due, then poll (0: block).")
 def target(
     bus_spec: str, kind: str, gains: str | None, structure: str, drive_mode: str,
     period_s: float, sync_timeout_periods: int, sync_timeout_min_s: float,
     hold_compute: bool, max_share: float, clock_ns: float, heartbeat_period_s: float,
-    realtime_priority: int, cpus: str,
+    realtime_priority: int, cpus: str, wake_before_sync_us: float,
 ) -> None:
     """Run the DSP target: block on the bus, answer each SYNC with COMMAND and STATUS."""
     from dualarm_hil.dsp_target.controller import make_controller
@@ -187,6 +190,7 @@ def target(
             max_share=max_share, heartbeat_period_s=heartbeat_period_s, structure=structure,
             dsp_clock=DspClock(cycle_s=clock_ns * 1e-9),
             realtime_priority=realtime_priority, cpus=_cpu_list(cpus),
+            wake_before_sync_s=wake_before_sync_us * 1e-6,
         )
 
         def build(controller_kind: str, drive: str) -> Controller:

@@ -164,6 +164,7 @@ class TargetConfig:
     | structure              | —    | adaptive gain structure (for the cycle model)      |
     | realtime_priority      | 1    | SCHED_FIFO priority of the loop, 1..99; 0 = normal |
     | cpus                   | —    | CPUs the loop may run on; () = any                 |
+    | wake_before_sync_s     | s    | block until this long before SYNC is due, then poll |
     """
 
     period_s: float = SAMPLING_PERIOD_S
@@ -177,9 +178,11 @@ class TargetConfig:
     dsp_clock: DspClock = DEFAULT_CLOCK
     realtime_priority: int = 0
     cpus: tuple[int, ...] = ()
+    wake_before_sync_s: float = 0.0
 
     def __post_init__(self) -> None:
         _positive("period_s", self.period_s)
+        _non_negative("wake_before_sync_s", self.wake_before_sync_s)
         if not isinstance(self.realtime_priority, int) or not 0 <= self.realtime_priority <= 99:
             raise TargetConfigError(
                 f"realtime_priority: {self.realtime_priority!r}; allowed an integer 0..99"
@@ -298,15 +301,40 @@ class Target:
                 _collector_off() as collect_when_due, np.errstate(all="ignore"):
             self._float_errors_silenced = True
             self._after_reply = collect_when_due
+            receive = self._receive_waking_early if self.config.wake_before_sync_s else (
+                self.bus.recv)
             try:
                 while not stop():
-                    message = self.bus.recv(timeout=self._recv_timeout_s(poll_s))
+                    message = receive(self._recv_timeout_s(poll_s))
                     if message is not None:
                         self.handle(message)
                     self.poll()
             finally:
                 self._float_errors_silenced = False
                 self._after_reply = None
+
+    def _receive_waking_early(self, timeout_s: float) -> can.Message | None:
+        """Block until ``wake_before_sync_s`` before the next SYNC is due, then poll the
+        bus (no wake-up latency when it comes) until a period after it is due."""
+        if self.state != TargetState.RUNNING or self._last_sync_s is None:
+            return self.bus.recv(timeout_s)
+        due_s = self._last_sync_s + self.config.period_s
+        now = self.clock.now()
+        wake_s = due_s - self.config.wake_before_sync_s
+        if now < wake_s:
+            message = self.bus.recv(min(timeout_s, wake_s - now))
+            if message is not None or self.clock.now() < wake_s:
+                return message
+        give_up_s = due_s + self.config.period_s
+        if now >= give_up_s:  # the host is late: wait as usual
+            return self.bus.recv(timeout_s)
+        recv = self.bus.recv
+        give_up_s = min(give_up_s, now + timeout_s)
+        while self.clock.now() < give_up_s:
+            message = recv(0.0)
+            if message is not None:
+                return message
+        return None
 
     def _recv_timeout_s(self, poll_s: float) -> float:
         timeout = poll_s
@@ -610,6 +638,7 @@ def apply_scheduling(priority: int, cpus: Sequence[int]) -> list[str]:
         except (OSError, ValueError, AttributeError) as error:
             notes.append(f"CPU affinity {list(cpus)} not applied ({error}); running on any CPU")
     if priority:
+        notes.append(_lock_memory())
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
             notes.append(f"real-time priority SCHED_FIFO {priority}")
@@ -620,6 +649,24 @@ def apply_scheduling(priority: int, cpus: Sequence[int]) -> list[str]:
             notes.append(f"real-time priority SCHED_FIFO {priority} not available ({error}); "
                          "running at normal priority")
     return notes
+
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+def _lock_memory() -> str:
+    """mlockall(MCL_CURRENT | MCL_FUTURE) where permitted (no page faults in the loop)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            return "memory locked (mlockall)"
+        return (f"memory lock not permitted ({os.strerror(ctypes.get_errno())}; needs "
+                "CAP_IPC_LOCK or a memlock limit); pages may fault in the loop")
+    except (OSError, AttributeError) as error:
+        return f"memory lock not available ({error})"
 
 
 @contextmanager

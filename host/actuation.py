@@ -1,8 +1,8 @@
 """What acts on the joints inside a period: commands taking effect at their arrival
 times, and the brakes of the safe state.
 
-A command takes effect from the first plant sub-step that starts at or after its
-arrival time (arrival is quantized up to the sub-step grid), and stays in effect
+A command takes effect at its arrival time (the host's plant is cut into segments at
+every arrival, :mod:`host.stepping`), and stays in effect
 (zero-order hold) until a newer one takes its place. A command older than the one
 in effect is discarded when it arrives (reordered by jitter).
 """
@@ -56,6 +56,10 @@ class CommandSchedule:
             self.in_effect_tick = command.tick
             applied += 1
         return applied
+
+    def next_arrival_s(self) -> float | None:
+        """Arrival time of the earliest command still in flight (None: none)."""
+        return self._pending[0].arrival_s if self._pending else None
 
     def clear(self, n_joints: int = N_JOINTS) -> None:
         """Drop everything in flight and in effect (the safe state: drives off)."""

@@ -47,22 +47,27 @@ class TelemetryWriter:
 
     The file is byte for byte what writing each row as it comes would give (``csv``'s
     ``\r\n`` rows of ``repr`` floats and ``str`` integers); a killed process loses at
-    most the rows since the last flush. The scalars are :data:`SCALARS_AFTER`: the
-    first (``latency_s``) a float, the others integers.
+    most the rows since the last flush. The newest ``hold_back_rows`` rows stay in memory
+    until close, so that :meth:`amend` can still mark a command that arrived late. The
+    scalars are :data:`SCALARS_AFTER`: the first (``latency_s``) a float, the others ints.
     """
 
-    def __init__(self, path: Path, n_joints: int = N_JOINTS, flush_every: int = 256) -> None:
-        if flush_every < 1:
-            raise ValueError(f"flush_every must be >= 1, got {flush_every}")
+    def __init__(self, path: Path, n_joints: int = N_JOINTS, flush_every: int = 256,
+                 hold_back_rows: int = 0) -> None:
+        if flush_every < 1 or hold_back_rows < 0:
+            raise ValueError(f"flush_every must be >= 1 and hold_back_rows >= 0, got "
+                             f"{flush_every}, {hold_back_rows}")
         self.path = path
         self.n_joints = n_joints
         self._file: IO[str] = path.open("w", newline="")
         csv.writer(self._file).writerow(telemetry_columns(n_joints))
         self._file.flush()
         self._flush_every = flush_every
+        self._hold_back = hold_back_rows
+        capacity = flush_every + hold_back_rows
         width = len(PER_JOINT) * n_joints
-        self._floats = np.empty((flush_every, 2 + width))  # t_s, per joint, latency_s
-        self._ints = np.empty((flush_every, len(SCALARS_AFTER)), dtype=np.int64)  # tick, flags
+        self._floats = np.empty((capacity, 2 + width))  # t_s, per joint, latency_s
+        self._ints = np.empty((capacity, len(SCALARS_AFTER)), dtype=np.int64)  # tick, flags
         self._per_joint_end = 1 + width
         self._buffered = 0
         self.rows = 0
@@ -80,19 +85,39 @@ class TelemetryWriter:
         ints[1:] = scalars[1:]
         self._buffered = i + 1
         self.rows += 1
-        if self._buffered == self._flush_every:
-            self.flush()
+        if self._buffered == len(self._ints):
+            self._write_rows(self._flush_every)
+
+    def amend(self, tick: int, latency_s: float, late: int, missing: int) -> bool:
+        """Set latency, late and missing of the row of ``tick`` if it is still held (the
+        last ``hold_back_rows`` rows always are); False if it is gone or unknown."""
+        if not self._buffered:
+            return False
+        index = tick - int(self._ints[0, 0])
+        if not 0 <= index < self._buffered or self._ints[index, 0] != tick:
+            return False
+        self._floats[index, -1] = latency_s
+        self._ints[index, 1], self._ints[index, 2] = late, missing
+        return True
 
     def flush(self) -> None:
-        """Format the buffered rows and write them to disk."""
-        if self._buffered and not self._file.closed:
-            floats = self._floats[:self._buffered].tolist()
-            ints = self._ints[:self._buffered].tolist()
+        """Format every buffered row and write it to disk."""
+        self._write_rows(self._buffered)
+
+    def _write_rows(self, count: int) -> None:
+        """Write the oldest ``count`` buffered rows; keep the rest (the held-back rows)."""
+        if count and not self._file.closed:
+            floats = self._floats[:count].tolist()
+            ints = self._ints[:count].tolist()
             lines = [f"{i[0]},{','.join(map(repr, f))},{','.join(map(str, i[1:]))}\r\n"
                      for f, i in zip(floats, ints, strict=True)]
             self._file.write("".join(lines))
             self._file.flush()
-        self._buffered = 0
+        kept = self._buffered - count
+        if kept > 0:
+            self._floats[:kept] = self._floats[count:self._buffered]
+            self._ints[:kept] = self._ints[count:self._buffered]
+        self._buffered = max(kept, 0)
 
     def close(self) -> None:
         """Flush and close (idempotent)."""

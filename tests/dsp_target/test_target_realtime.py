@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import gc
 import os
+import threading
+import time
 
 import can
 import numpy as np
@@ -17,6 +19,10 @@ from dualarm_hil.dsp_target.target import (
     _collector_off,
     apply_scheduling,
 )
+from dualarm_hil.host.resolver import Resolvers
+from dualarm_hil.host.trajectories import make_trajectory
+from dualarm_hil.protocol import codec
+from dualarm_hil.protocol.codec import ArmCommand, Controller, DriveMode, TargetState
 
 
 @pytest.mark.parametrize(("field", "value"), [
@@ -38,7 +44,11 @@ def test_refused_real_time_priority_says_so_in_one_line(monkeypatch: pytest.Monk
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     notes = apply_scheduling(10, ())
-    assert len(notes) == 1 and "not permitted" in notes[0] and "normal priority" in notes[0]
+    priority = [note for note in notes if "SCHED_FIFO" in note]
+    assert len(priority) == 1 and "not permitted" in priority[0]
+    assert "normal priority" in priority[0]
+    # with a priority the memory is locked too, or one line says why not
+    assert len(notes) == 2 and "memory" in notes[0]
 
 
 def test_affinity_to_a_cpu_this_process_has(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -91,3 +101,57 @@ def test_run_restores_collector_and_float_errors() -> None:
         assert np.geterr() == before and not target._float_errors_silenced
     finally:
         bus.shutdown()
+
+
+def _tick_frames(ticks: int) -> list[list[can.Message]]:
+    trajectory, resolvers = make_trajectory("C"), Resolvers()
+    frames = []
+    for tick in range(ticks):
+        ref = trajectory.sample(tick * 1e-3)
+        counts = resolvers.counts(ref.q_rad).tolist()
+        encoded = [codec.encode_sensor(tick, counts),
+                   *codec.encode_references(tick, ref.q_rad.tolist(), ref.qd_rad_s.tolist(),
+                                            ref.qdd_rad_s2.tolist()),
+                   codec.encode_sync(tick)]
+        frames.append([codec.to_can_message(e) for e in encoded])
+    return frames
+
+
+WAKE_S = 0.3e-3
+
+
+def test_a_target_that_wakes_before_sync_and_polls_answers_every_tick() -> None:
+    """Also when the host is late (the first ticks: cold caches): it then blocks again."""
+    host = can.Bus(interface="virtual", channel="rt-wake", receive_own_messages=False)
+    dsp = can.Bus(interface="virtual", channel="rt-wake", receive_own_messages=False)
+    target = Target(dsp, make_controller("adaptive"),
+                    TargetConfig(heartbeat_period_s=0.0, wake_before_sync_s=WAKE_S),
+                    log=lambda line: None)
+    frames = _tick_frames(40)
+    stop = threading.Event()
+    loop = threading.Thread(target=target.run, args=(stop.is_set,), kwargs={"poll_s": 0.01})
+    loop.start()
+    answered = []
+    try:
+        host.send(codec.to_can_message(codec.encode_arm(
+            1, ArmCommand.ARM, Controller.ADAPTIVE, True, DriveMode.CURRENT)))
+        next_s = time.perf_counter()
+        for tick in range(40):
+            for msg in frames[tick]:
+                host.send(msg)
+            deadline = time.perf_counter() + 2.0
+            while time.perf_counter() < deadline:
+                reply = host.recv(0.1)
+                if reply is not None and reply.arbitration_id == codec.COMMAND_ID:
+                    answered.append(codec.decode_message(reply)[0])
+                    break
+            next_s += 1e-3
+            time.sleep(max(0.0, next_s - time.perf_counter()))
+    finally:
+        stop.set()
+        loop.join(5)
+        host.shutdown()
+        dsp.shutdown()
+    assert answered == list(range(40))
+    assert target.state == TargetState.RUNNING, (target.state, target.stats)
+    assert target.stats.computed == 40

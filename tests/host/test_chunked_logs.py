@@ -69,6 +69,25 @@ def test_a_killed_writer_leaves_every_flushed_chunk(tmp_path: Path) -> None:
     assert len(Telemetry(path)) == ROWS
 
 
+def test_held_back_rows_are_amended_and_written_in_order(tmp_path: Path) -> None:
+    """A late command marks its (older) row; rows stay in order, the bytes as if the row
+    had been written with the final flags."""
+    rows = _rows()
+    path = tmp_path / "t.csv"
+    writer = TelemetryWriter(path, flush_every=4, hold_back_rows=5)
+    for row in rows:
+        tick = row[0]
+        if tick >= 5:  # in period `tick`, COMMAND(tick - 5) arrives late (the host's order)
+            assert writer.amend(tick - 5, 1.5e-3, 1, 0)
+        writer.write(*row)
+    assert not writer.amend(0, 1.5e-3, 1, 0)  # long written
+    assert not writer.amend(ROWS + 3, 1.5e-3, 1, 0)  # no such row
+    writer.close()
+    expected = [(tick, t_s, per_joint, [1.5e-3, 1, 0, *scalars[3:]] if tick < ROWS - 5
+                 else scalars) for tick, t_s, per_joint, scalars in rows]
+    assert path.read_bytes().split(b"\r\n", 1)[1] == _csv_reference(expected)
+
+
 def _frames() -> list[can.Message]:
     return [
         can.Message(arbitration_id=0x10, data=b"\x01\x02", is_extended_id=False),
