@@ -25,6 +25,26 @@ cross-arm terms are zero by construction); ``decentralized`` uses 1×1 blocks (d
 gains: each joint adapts from its own signals only). Both are the same code on blocks of
 size 4 or 1, stored as arrays (5, n_blocks, s, s) in float32.
 
+Readings of the paper (``adaptation.reading``): ``printed`` follows (28)–(33) as printed
+(x1 on the proportional term, x2 on the integral); ``derived`` follows the derivation
+(24)–(27), where H_X = x1⁻¹D* makes x1 the integral rate and H*_X = x2·D*⁻¹ the
+proportional one, and (25)'s Ż₂ ∝ Ṗ_pᵀ, Ż₃ ∝ Ṗ_vᵀ make P_P, P_V grow from the transposed
+product x_X w_Xᵀ (the same thing in ``decentralized``, not in ``full``). P_I (31) reads the
+same both ways.
+
+Robust options (not in the paper; off by default, which reproduces it):
+
+* leakage (``leakage = "sigma"``, rate σ in 1/s): S_k = (1 − σTs)·S_{k−1} + Ts·O_k, so
+  without excitation the adapted gains relax to their initial values (σ-modification);
+  ``leakage = "e"`` uses σ·|w_i| for row i (e-modification: no leakage at zero error);
+* projection (``projection_ratio`` ρ > 0): after each step S is clipped elementwise so
+  that |x2·S| ≤ ρ·ref_X,i with ref = (J_nom, 2ξω·J_nom, ω²·J_nom, ω²·J_nom, 2ξω·J_nom) of
+  row i for X = A, B, C, P, V (a box projection of the parameter integrals; with ρ < 1
+  P_V's integral part can never cancel P_V(0)).
+
+P_I's integral is the law's integral action (it carries gravity) and is neither leaked
+nor projected.
+
 Initial values: P_P(0) = J_nom ω², P_V(0) = 2ξω J_nom (the reference model's PD on the
 nominal inertia), P_A(0) = factor·J_nom, P_B(0), P_C(0) from the gain set, P_I(0) = 0, all
 diagonal. With ``inertia_weighted`` the adaptation rates of row i are multiplied by J_nom,i
@@ -104,8 +124,13 @@ class AdaptiveLaw:
         def per_gain(values: tuple[float, ...]) -> FloatArray:
             return np.array(values, dtype=F32).reshape(5, 1, 1, 1) * row_weight
 
-        self._outer_rate = per_gain((a.a1, a.b1, a.c1, a.p1, a.v1))
-        self._integral_rate = per_gain((a.a2, a.b2, a.c2, a.p2, a.v2))
+        first, second = (a.a1, a.b1, a.c1, a.p1, a.v1), (a.a2, a.b2, a.c2, a.p2, a.v2)
+        if a.reading == "derived":
+            first, second = second, first
+        self._transposed = a.reading == "derived" and size > 1
+        self._outer_rate = per_gain(first)
+        self._integral_rate = per_gain(second)
+        self._build_robust(gains, blocks, size)
         self._weight_e = np.array([a.p_a1, a.p_b1, a.p_c1, a.p_p1, a.p_v1], F32).reshape(5, 1, 1)
         self._weight_ed = np.array([a.p_a2, a.p_b2, a.p_c2, a.p_p2, a.p_v2], F32).reshape(5, 1, 1)
         weight = row_weight.reshape(blocks, size)
@@ -124,6 +149,25 @@ class AdaptiveLaw:
         for k, diagonal in enumerate(diagonals):
             values = np.asarray(diagonal[: self.n_joints], dtype=F32)
             self._initial[k] = eye * values.reshape(blocks, size, 1)
+
+    def _build_robust(self, gains: GainSet, blocks: int, size: int) -> None:
+        """Leakage and projection constants (module docstring)."""
+        a, init = gains.adaptation, gains.initial
+        self._leakage = a.leakage
+        self._leak_factor = F32(1.0 - a.leakage_rate * float(self._ts))
+        self._leak_rate_ts = F32(a.leakage_rate * float(self._ts))
+        self._decay = np.zeros((5, blocks, size, 1), dtype=F32)
+        self._abs_w = np.zeros((5, blocks, size), dtype=F32)
+        self._projected = a.projection_ratio > 0.0
+        inertia = np.array(init.nominal_inertia_kgm2[: self.n_joints], dtype=np.float64)
+        w, xi = init.omega_rad_s, init.xi
+        scales = np.array([1.0, 2 * xi * w, w**2, w**2, 2 * xi * w]).reshape(5, 1)
+        reference = (scales * inertia.reshape(1, -1)).reshape(5, blocks, size, 1)
+        rate = np.abs(self._integral_rate.astype(np.float64))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = np.where(rate > 0, a.projection_ratio * reference / rate, np.inf)
+        self._s_bound = np.broadcast_to(bound, (5, blocks, size, size)).astype(F32)
+        self._s_bound_neg = (-self._s_bound).astype(F32)
 
     def reset(self) -> None:
         """Integrals back to zero: the gains return to their initial values."""
@@ -156,8 +200,11 @@ class AdaptiveLaw:
         np.multiply(self._weight_ed, ed, out=self._scratch)
         self._weighted += self._scratch
         np.multiply(self._weighted[..., :, None], x[..., None, :], out=self._outer)
+        if self._transposed:  # P_P, P_V of the derived reading: x wᵀ
+            np.multiply(x[3:, ..., :, None], self._weighted[3:, ..., None, :],
+                        out=self._outer[3:])
         np.multiply(self._outer, self._ts, out=self._integral_next)
-        self._integral_next += self._integral
+        self._integrate_robust()
         np.multiply(self._outer, self._outer_rate, out=self._gain)
         np.multiply(self._integral_next, self._integral_rate, out=self._outer)
         self._gain += self._outer
@@ -171,6 +218,26 @@ class AdaptiveLaw:
         self._pi += self._pi_integral_next
         self._torque += self._pi
         return self._torque.reshape(self.n_joints)
+
+    def _integrate_robust(self) -> None:
+        """S_next (holding Ts·O) += the leaked previous S, then the projection.
+
+        The gain buffer serves as scratch: it is computed afresh right after."""
+        if self._leakage == "none":
+            self._integral_next += self._integral
+        elif self._leakage == "sigma":
+            np.multiply(self._integral, self._leak_factor, out=self._gain)
+            self._integral_next += self._gain
+        else:  # e-modification: decay 1 − σ·Ts·|w_i| per row, never below 0
+            np.abs(self._weighted, out=self._abs_w)
+            np.multiply(self._abs_w[..., None], -self._leak_rate_ts, out=self._decay)
+            self._decay += F32(1.0)
+            np.maximum(self._decay, F32(0.0), out=self._decay)
+            np.multiply(self._integral, self._decay, out=self._gain)
+            self._integral_next += self._gain
+        if self._projected:
+            np.clip(self._integral_next, self._s_bound_neg, self._s_bound,
+                    out=self._integral_next)
 
     def commit(self, saturated: BoolArray) -> None:
         """Keep this tick's integral increments for the joints not saturated (unless frozen)."""

@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from typing import Any, TypeVar
@@ -66,6 +66,7 @@ import numpy as np
 from cantools.database.can import Message, Signal
 
 from dualarm_hil.dsp_target.gains import GainSet
+from dualarm_hil.dsp_target.rne import rne_ops_per_arm
 from dualarm_hil.protocol.database import message as dbc_message
 from dualarm_hil.protocol.parameters import (
     DRIVE_BUS_VOLTAGE_V,
@@ -376,7 +377,11 @@ class Tally:
 
 
 # =========================================================================== reference
-KINDS = ("adaptive", "pid")
+#: Controllers costed; the scalar reference performs all but computed torque, whose RNE is
+#: counted in closed form (:func:`computed_torque_law_ops`).
+KINDS = ("adaptive", "pid", "pid-ff", "computed-torque")
+REFERENCE_KINDS = ("adaptive", "pid", "pid-ff")
+LEAKAGES = ("none", "sigma", "e")
 STRUCTURES = ("decentralized", "full")
 DRIVE_MODES = ("current", "pwm")
 #: Gains in the law's order: P_A, P_B, P_C, P_P, P_V (signals q̈_r, q̇_r, q_r, E, Ė).
@@ -422,7 +427,7 @@ class ScalarReference:
         drive_mode: str = "current",
         period_s: float = SAMPLING_PERIOD_S,
     ) -> None:
-        _check_choice("kind", kind, KINDS)
+        _check_choice("kind", kind, REFERENCE_KINDS)
         _check_choice("drive_mode", drive_mode, DRIVE_MODES)
         self.kind, self.n, self.drive_mode = kind, n_joints, drive_mode
         self.size = gain_block_size(n_joints, structure)
@@ -504,13 +509,10 @@ class ScalarReference:
         ]
 
     def _pid_constants(self, gains: GainSet) -> None:
-        init = gains.initial
-        nominal = init.nominal_inertia_kgm2[: self.n]
-        omega, xi = init.omega_rad_s, init.xi
-        self.kp = [F32(j * omega**2) for j in nominal]
-        self.kd = [F32(2.0 * xi * omega * j) for j in nominal]
-        factor = F32(gains.pid.integral_factor * omega)
-        self.ki = [F32(kp * factor) for kp in self.kp]
+        nominal = gains.initial.nominal_inertia_kgm2[: self.n]
+        kp, kd, ki = gains.pid.gains(nominal)
+        self.kp, self.kd, self.ki = ([F32(v) for v in values] for values in (kp, kd, ki))
+        self.inertia = [F32(j) for j in nominal]
 
     # one tick -----------------------------------------------------------------------
     def step(
@@ -534,6 +536,8 @@ class ScalarReference:
                 self._adaptive(tally, reference)
             else:
                 self._pid(tally)
+            if self.kind == "pid-ff":
+                self._feedforward(tally, reference[2])
         with tally.part("output"):
             self._output(tally)
         with tally.part("anti_windup"):
@@ -614,6 +618,11 @@ class ScalarReference:
             torque = t.add(t.mul(t.ld(self.kp[j]), e), t.mul(t.ld(self.kd[j]), ed))
             t.st(self.torque, j, t.add(torque, t.mul(t.ld(self.ki[j]), integral)))
 
+    def _feedforward(self, t: Tally, qdd_r: list[np.float32]) -> None:
+        for j in t.loop(self.n):
+            term = t.mul(t.ld(self.inertia[j]), t.ld(qdd_r[j]))
+            t.st(self.torque, j, t.add(t.ld(self.torque[j]), term))
+
     def _output(self, t: Tally) -> None:
         pwm = self.drive_mode == "pwm"
         if pwm:
@@ -686,6 +695,41 @@ def pid_law_ops(n: int) -> OpCount:
     return OpCount(load=1) + n * (LOOP + OpCount(load=6, fmul=4, fadd=3, store=2))
 
 
+def pid_ff_law_ops(n: int) -> OpCount:
+    """The PID plus J_nom·q̈_r per joint."""
+    return pid_law_ops(n) + n * (LOOP + OpCount(load=3, fmul=1, fadd=1, store=1))
+
+
+def computed_torque_law_ops(n: int) -> OpCount:
+    """Outer PID a = q̈_r + K_d Ė + K_p E + K_i ∫E, q and q̇ from E, Ė, then the RNE of
+    each arm (:func:`dsp_target.rne.rne_ops_per_arm`: sin/cos as polynomials, the 3×3
+    rotations, crosses and sums of the forward and backward passes, the rotor term)."""
+    if n % JOINTS_PER_ARM:
+        raise BudgetError(f"n: computed torque needs whole {JOINTS_PER_ARM}-joint arms, got {n}")
+    outer = pid_law_ops(n) + n * (LOOP + OpCount(load=3, fmul=0, fadd=3, store=3))
+    arm = rne_ops_per_arm()
+    rne = OpCount(fmul=arm["fmul"], fadd=arm["fadd"], load=arm["load"], store=arm["store"])
+    per_arm = rne + JOINTS_PER_ARM * LOOP
+    return outer + (n // JOINTS_PER_ARM) * per_arm
+
+
+def robust_ops(n: int, structure: str, leakage: str, projected: bool) -> OpCount:
+    """The adaptive law's options per tick: leakage multiplies every integral element by
+    its decay (e-modification: |w| and 1 − σTs|w| per row first); the projection clips
+    every element (2 fcmp, 2 loads of the bounds)."""
+    _check_choice("leakage", leakage, LEAKAGES)
+    s = gain_block_size(n, structure)
+    elements = N_GAINS * n * s
+    ops = ZERO_OPS
+    if leakage != "none":
+        ops = ops + OpCount(fmul=elements, load=1)
+    if leakage == "e":
+        ops = ops + N_GAINS * n * OpCount(fcmp=1, fmul=1, fadd=1)
+    if projected:
+        ops = ops + OpCount(fcmp=2 * elements, load=2 * elements)
+    return ops
+
+
 def output_ops(n: int, drive_mode: str) -> OpCount:
     """τ → i = τ/(N·Kt) clipped at ±limit; PWM: duty = R·i/V + Kb·N·q̇/V clipped at ±1."""
     _check_choice("drive_mode", drive_mode, DRIVE_MODES)
@@ -702,21 +746,49 @@ def anti_windup_ops(kind: str, n: int, structure: str, saturated: int = 0) -> Op
     if not 0 <= saturated <= n:
         raise BudgetError(f"saturated: {saturated!r} must be in 0..{n}")
     s = gain_block_size(n, structure)
-    kept = OpCount(load=1, store=1)  # P_I (or the PID's) integral
+    kept = OpCount(load=1, store=1)  # P_I (or the PID's, or the outer PID's) integral
     if kind == "adaptive":
         kept = kept + N_GAINS * s * (OpCount(load=1, store=1) + (LOOP if s > 1 else ZERO_OPS))
     return OpCount(branch=1) + n * (LOOP + OpCount(branch=1, load=1)) + (n - saturated) * kept
 
 
+@dataclass(frozen=True)
+class LawOptions:
+    """The adaptive law's robust options that cost cycles (``adaptation.leakage`` and
+    whether ``projection_ratio`` > 0)."""
+
+    leakage: str = "none"
+    projected: bool = False
+
+
+def law_options(gains: GainSet) -> LawOptions:
+    """The options of a gain set."""
+    a = gains.adaptation
+    return LawOptions(a.leakage, a.projection_ratio > 0.0)
+
+
+def _adaptive_ops(n: int, structure: str, options: LawOptions) -> OpCount:
+    return adaptive_law_ops(n, structure) + robust_ops(
+        n, structure, options.leakage, options.projected)
+
+
+#: Each controller kind's law operations (n, structure, options).
+LAW_OPS: dict[str, Callable[[int, str, LawOptions], OpCount]] = {
+    "adaptive": lambda n, s, o: _adaptive_ops(n, s, o),
+    "pid": lambda n, s, o: pid_law_ops(n),
+    "pid-ff": lambda n, s, o: pid_ff_law_ops(n),
+    "computed-torque": lambda n, s, o: computed_torque_law_ops(n),
+}
+
+
 def compute_ops(
     kind: str, n: int, structure: str = "decentralized", drive_mode: str = "current",
-    saturated: int = 0,
+    saturated: int = 0, options: LawOptions = LawOptions(),
 ) -> dict[str, OpCount]:
     """The controller's operations of one steady-state tick, per part."""
     _check_choice("kind", kind, KINDS)
-    law = adaptive_law_ops(n, structure) if kind == "adaptive" else pid_law_ops(n)
-    if kind == "pid":
-        gain_block_size(n, structure)  # validates the name
+    gain_block_size(n, structure)  # validates the name
+    law = LAW_OPS[kind](n, structure, options)
     return {
         "convert": convert_ops(n),
         "velocity": velocity_ops(n),
@@ -928,8 +1000,10 @@ class TickMeter:
     def __init__(
         self, kind: str, structure: str = "decentralized", drive_mode: str = "current",
         n: int = N_JOINTS, costs: CostTable = C80_COSTS, clock: DspClock = DEFAULT_CLOCK,
+        options: LawOptions = LawOptions(),
     ) -> None:
         self.n, self.costs, self.clock = n, costs, clock
+        self.options = options
         self._interrupt: dict[str, OpCount] = {"interrupt": interrupt_ops()}
         self._interrupt_cycles = self._cycles(self._interrupt)
         self.configure(kind, structure, drive_mode)
@@ -939,9 +1013,11 @@ class TickMeter:
     def _cycles(self, parts: Mapping[str, OpCount]) -> int:
         return sum(self.costs.cycles(ops) for ops in parts.values())
 
-    def configure(self, kind: str, structure: str, drive_mode: str) -> None:
+    def configure(self, kind: str, structure: str, drive_mode: str,
+                  options: LawOptions | None = None) -> None:
         """Switch the controller whose compute cost is charged."""
         self.kind, self.structure, self.drive_mode = kind, structure, drive_mode
+        self.options = options if options is not None else self.options
         self._compute_ops: dict[int, dict[str, OpCount]] = {}
         self._compute_cycles: dict[int, int] = {}
         self._rx_ops: dict[RxKey, dict[str, OpCount]] = {}
@@ -959,7 +1035,7 @@ class TickMeter:
 
     def _compute(self, saturated: int) -> int:
         ops = self._compute_ops[saturated] = compute_ops(
-            self.kind, self.n, self.structure, self.drive_mode, saturated
+            self.kind, self.n, self.structure, self.drive_mode, saturated, self.options
         )
         cycles = self._compute_cycles[saturated] = self._cycles(ops)
         return cycles

@@ -19,7 +19,8 @@ from dualarm_hil.dsp_target.budget import (
     DspClock,
     cycles_per_tick,
 )
-from dualarm_hil.protocol.parameters import DSP_CYCLE_S, SAMPLING_PERIOD_S
+from dualarm_hil.protocol import codec
+from dualarm_hil.protocol.parameters import DSP_CYCLE_S, JOINTS_PER_ARM, SAMPLING_PERIOD_S
 
 if TYPE_CHECKING:
     from dualarm_hil.dsp_target.controller import Controller
@@ -29,6 +30,8 @@ BUDGET_CONTROLLERS = (
     ("adaptive/full", "adaptive", "full"),
     ("adaptive/decentralized", "adaptive", "decentralized"),
     ("pid", "pid", "decentralized"),
+    ("pid-ff", "pid-ff", "decentralized"),
+    ("computed-torque", "computed-torque", "decentralized"),
 )
 BUDGET_JOINTS = (2, 4, 8)
 
@@ -53,6 +56,8 @@ def _budget_rows(
     rows: list[dict[str, object]] = []
     for label, kind, structure in BUDGET_CONTROLLERS:
         for n in BUDGET_JOINTS:
+            if kind == "computed-torque" and n % JOINTS_PER_ARM:
+                continue  # the RNE models whole arms
             count: CycleCount = cycles_per_tick(kind, n, structure, drive_mode, C80_COSTS, clock)
             rows.append({
                 "controller": label,
@@ -120,7 +125,7 @@ def budget(
 
 # --------------------------------------------------------------------------- target
 STRUCTURES = ("decentralized", "full")
-CONTROLLER_KINDS = ("adaptive", "pid")
+CONTROLLER_KINDS = tuple(codec.CONTROLLER_KINDS)
 
 
 class _StopFlag:

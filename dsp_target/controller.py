@@ -4,7 +4,8 @@ Per tick (:meth:`Controller.step`):
 
 1. counts → joint angle q and the M-method velocity estimate q̇ (dsp_target.velocity);
 2. E = q_r − q, Ė = q̇_r − q̇ (the estimate is what the law sees);
-3. the law's torque τ (adaptive eq. (9) or the PID baseline);
+3. the law's torque τ (adaptive eq. (9), or a baseline: PID, PID + J_nom·q̈_r, computed
+   torque on the nominal model);
 4. τ → current (ideal current drive) or duty (PWM drive), clipped at the drive limits;
 5. the law keeps its integral increments only for the joints that did not saturate
    (conditional-integration anti-windup), and none while frozen.
@@ -23,18 +24,28 @@ import numpy as np
 import numpy.typing as npt
 
 from dualarm_hil.dsp_target.adaptive import STRUCTURES, AdaptiveLaw
+from dualarm_hil.dsp_target.computed_torque import ComputedTorqueLaw
 from dualarm_hil.dsp_target.gains import ControllerError, GainSet, load_gains
 from dualarm_hil.dsp_target.output import OutputStage, normalize_drive_mode
-from dualarm_hil.dsp_target.pid import PidLaw
+from dualarm_hil.dsp_target.pid import PidFfLaw, PidLaw
 from dualarm_hil.dsp_target.velocity import VelocityEstimator
 
 F32 = np.float32
 FloatArray = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
 
-KINDS = ("adaptive", "pid")
-#: Gain set each controller kind uses when none is given.
-DEFAULT_GAINS = {"adaptive": "tuned", "pid": "pid"}
+#: Controller kind → its law's class; the one list of controller names.
+LAWS: dict[str, type] = {
+    "adaptive": AdaptiveLaw,
+    "pid": PidLaw,
+    "pid-ff": PidFfLaw,
+    "computed-torque": ComputedTorqueLaw,
+}
+KINDS = tuple(LAWS)
+#: Gain set each controller kind uses when none is given: its tuned one (tools/tune.py).
+DEFAULT_GAINS = {
+    "adaptive": "tuned", "pid": "pid", "pid-ff": "pid-ff", "computed-torque": "computed-torque",
+}
 
 
 class Law(Protocol):
@@ -76,9 +87,12 @@ class Controller:
     """Velocity estimator + law + output stage for n joints."""
 
     def __init__(
-        self, kind: str, law: Law, estimator: VelocityEstimator, output: OutputStage
+        self, kind: str, law: Law, estimator: VelocityEstimator, output: OutputStage,
+        gains: GainSet | None = None,
     ) -> None:
         self.kind = kind
+        #: The gain set the law was built from (the budget reads its robust options).
+        self.gains = gains if gains is not None else GainSet()
         self.law = law
         self.estimator = estimator
         self.output = output
@@ -145,7 +159,7 @@ def make_controller(
     current_limit_a: float | Sequence[float] | None = None,
     bus_voltage_v: float | None = None,
 ) -> Controller:
-    """A controller of ``kind`` ``adaptive`` or ``pid``.
+    """A controller of ``kind`` (one of :data:`KINDS`).
 
     ``gains`` is a GainSet, a gain-set name or a TOML path (None: :data:`DEFAULT_GAINS`).
     ``structure`` (adaptive only) is ``decentralized`` or ``full``; ``drive_mode`` is
@@ -164,6 +178,6 @@ def make_controller(
         raise ControllerError(str(error)) from error
     law: Law = (
         AdaptiveLaw(gain_set, n_joints, period_s, structure) if kind == "adaptive"
-        else PidLaw(gain_set, n_joints, period_s)
+        else LAWS[kind](gain_set, n_joints, period_s)
     )
-    return Controller(kind, law, estimator, output)
+    return Controller(kind, law, estimator, output, gain_set)

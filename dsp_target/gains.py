@@ -1,14 +1,18 @@
 """Gain sets of the DSP target: the adaptive law's rates and initial values, the PID rule.
 
-A gain set is a TOML file in ``dsp_target/gains/`` (or any path) with four tables:
+A gain set is a TOML file in ``dsp_target/gains/`` (or any path) with these tables:
 
 | table          | keys                                                                |
 |----------------|---------------------------------------------------------------------|
 | ``adaptation`` | scalars of (28)–(33): ``lambda1 lambda2 a1 a2 b1 b2 c1 c2 p1 p2 v1 v2``, |
-|                | inner weights ``p_a1 .. p_v2``, ``p_i1 p_i2``; ``inertia_weighted``  |
+|                | inner weights ``p_a1 .. p_v2``, ``p_i1 p_i2``; ``inertia_weighted``; |
+|                | ``reading`` (printed/derived), ``leakage`` (none/sigma/e),           |
+|                | ``leakage_rate``, ``projection_ratio`` (robust options, 0/none = off) |
 | ``initial``    | ``omega_rad_s xi nominal_inertia_kgm2 feedforward_inertia_factor``,  |
 |                | ``p_b0_nm_s_per_rad p_c0_nm_per_rad``                               |
-| ``pid``        | ``integral_factor`` (K_i = factor · ω · K_p)                         |
+| ``pid``        | ``omega_rad_s xi integral_factor``: the PID (and pid-ff) baseline,   |
+|                | K_p = J_nom ω², K_d = 2ξω J_nom, K_i = factor · ω · K_p              |
+| ``computed_torque`` | the same three keys for the outer PID of computed torque (J = 1) |
 | ``velocity``   | ``filter_cutoff_hz`` (0 = no filter)                                |
 
 plus optional top-level ``name`` and ``description``. A key left out takes its default:
@@ -96,6 +100,18 @@ class AdaptationGains:
     p_i2: float = 1.0
     #: Multiply the rates of joint i by J_nom,i (not in the paper; see dsp_target.adaptive).
     inertia_weighted: bool = False
+    #: Which scalar of each pair is the integral rate: ``printed`` (28)–(33) as printed,
+    #: x1 proportional, x2 integral; ``derived`` as (24)–(27) give it, x1 integral, x2
+    #: proportional, and P_P, P_V from the transposed outer product (see dsp_target.adaptive).
+    reading: str = "printed"
+    #: Leakage of the gain integrals (not in the paper): ``none``, ``sigma``
+    #: (σ-modification, S decays at ``leakage_rate`` 1/s) or ``e`` (e-modification, at
+    #: ``leakage_rate``·|w_i| for row i).
+    leakage: str = "none"
+    leakage_rate: float = 0.0
+    #: Projection bound (0 = off): each adapted element |x2·S| stays ≤ ratio × the gain's
+    #: reference scale of its row (J_nom; 2ξω·J_nom; ω²·J_nom; ω²·J_nom; 2ξω·J_nom for A..V).
+    projection_ratio: float = 0.0
 
 
 #: M_jj of the nominal links at the neutral pose, joints 1–4 (kg·m²), as measured by
@@ -136,14 +152,29 @@ class InitialGains:
 
 
 @dataclass(frozen=True)
-class PidGains:
-    """The PID baseline's integral rule: K_i = integral_factor · ω · K_p.
+class FeedbackGains:
+    """A PID written by its bandwidth: K_p = J ω², K_d = 2ξω·J, K_i = integral_factor·ω·K_p.
 
-    With K_p = J ω², K_d = 2ξωJ the loop J s³ + K_d s² + K_p s + K_i is stable (Routh)
-    iff integral_factor < 2ξ; the default 1/3 keeps a factor 6 from that bound at ξ = 1.
+    J is J_nom per joint (``pid``, ``pid-ff``) or 1 (``computed-torque``, whose PID acts on
+    the acceleration). The loop J s³ + K_d s² + K_p s + K_i is stable (Routh) iff
+    integral_factor < 2ξ; the default 1/3 keeps a factor 6 from that bound at ξ = 1.
+
+    | quantity        | unit  |
+    |-----------------|-------|
+    | omega_rad_s     | rad/s |
+    | xi              | 1     |
+    | integral_factor | 1     |
     """
 
+    omega_rad_s: float = REFERENCE_MODEL.omega_rad_s
+    xi: float = REFERENCE_MODEL.xi
     integral_factor: float = 1.0 / 3.0
+
+    def gains(self, inertia: tuple[float, ...]) -> tuple[list[float], list[float], list[float]]:
+        """(K_p, K_d, K_i) per joint for the inertias ``inertia``."""
+        w, xi, f = self.omega_rad_s, self.xi, self.integral_factor
+        return ([j * w**2 for j in inertia], [2.0 * xi * w * j for j in inertia],
+                [f * w**3 * j for j in inertia])
 
 
 @dataclass(frozen=True)
@@ -161,7 +192,8 @@ class GainSet:
     description: str = ""
     adaptation: AdaptationGains = field(default_factory=AdaptationGains)
     initial: InitialGains = field(default_factory=InitialGains)
-    pid: PidGains = field(default_factory=PidGains)
+    pid: FeedbackGains = field(default_factory=FeedbackGains)
+    computed_torque: FeedbackGains = field(default_factory=FeedbackGains)
     velocity: VelocitySettings = field(default_factory=VelocitySettings)
 
     def pd_gains(self, n_joints: int) -> tuple[list[float], list[float]]:
@@ -182,11 +214,17 @@ _RANGES: dict[str, tuple[float, float]] = {
     "p_c0_nm_per_rad": (-math.inf, math.inf),
 }
 _BOOL_KEYS = ("inertia_weighted",)
+#: Keys whose value is a name, with the allowed names.
+_CHOICE_KEYS: dict[str, tuple[str, ...]] = {
+    "reading": ("printed", "derived"),
+    "leakage": ("none", "sigma", "e"),
+}
 _VECTOR_KEYS = ("nominal_inertia_kgm2", "p_b0_nm_s_per_rad", "p_c0_nm_per_rad")
 _TABLES: dict[str, type] = {
     "adaptation": AdaptationGains,
     "initial": InitialGains,
-    "pid": PidGains,
+    "pid": FeedbackGains,
+    "computed_torque": FeedbackGains,
     "velocity": VelocitySettings,
 }
 
@@ -204,6 +242,10 @@ def _check_range(where: str, key: str, value: float) -> None:
 def _coerce(table: str, key: str, value: Any) -> Any:
     """Check one value's type and range; ints become floats, lists tuples."""
     where = f"{table}.{key}"
+    if key in _CHOICE_KEYS:
+        if value not in _CHOICE_KEYS[key]:
+            raise GainsError(f"{where}: {value!r} is not one of {', '.join(_CHOICE_KEYS[key])}")
+        return value
     if key in _BOOL_KEYS:
         if not isinstance(value, bool):
             raise GainsError(f"{where}: expected true or false, got {value!r}")
@@ -254,12 +296,14 @@ def gains_from_mapping(values: Mapping[str, Any], name: str = "custom") -> GainS
 
 
 def _check_pid_stable(gain_set: GainSet) -> None:
-    bound = 2.0 * gain_set.initial.xi
-    if gain_set.pid.integral_factor >= bound:
-        raise GainsError(
-            f"pid.integral_factor: {gain_set.pid.integral_factor!r} must be < 2·xi = {bound} "
-            "(Routh bound of the PID loop)"
-        )
+    for table in ("pid", "computed_torque"):
+        feedback: FeedbackGains = getattr(gain_set, table)
+        bound = 2.0 * feedback.xi
+        if feedback.integral_factor >= bound:
+            raise GainsError(
+                f"{table}.integral_factor: {feedback.integral_factor!r} must be < 2·xi = "
+                f"{bound} (Routh bound of the PID loop)"
+            )
 
 
 def list_gain_sets() -> list[str]:
@@ -280,3 +324,13 @@ def load_gains(name_or_path: str | Path) -> GainSet:
     except tomllib.TOMLDecodeError as error:
         raise GainsError(f"gains: {path} is not valid TOML: {error}") from error
     return gains_from_mapping(values, name=values.get("name", path.stem))
+
+
+def gains_to_mapping(gain_set: GainSet) -> dict[str, Any]:
+    """The gain set as a TOML-ready mapping (every table, every key): the inverse of
+    :func:`gains_from_mapping`."""
+    values: dict[str, Any] = {"name": gain_set.name, "description": gain_set.description}
+    for table in _TABLES:
+        part = dataclasses.asdict(getattr(gain_set, table))
+        values[table] = {k: list(v) if isinstance(v, tuple) else v for k, v in part.items()}
+    return values

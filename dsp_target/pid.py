@@ -3,13 +3,19 @@
     τ_i = K_p,i E_i + K_d,i Ė_i + K_i,i ∫ E_i dt
 
 A plain PID on the tracking error E = q_r − q: no model or reference feedforward, as the
-paper's PID and a fixed industrial joint controller. Fair by construction against the
-adaptive law: K_p = J_nom ω² and K_d = 2ξω J_nom are the law's initial PD (same ω, ξ and
-nominal inertia, i.e. tuned once for the unloaded arm and then left alone), and
-K_i = integral_factor · ω · K_p (default factor 1/3; the loop on J_nom is stable iff the
-factor is < 2ξ, see :class:`dsp_target.gains.PidGains`). The same output stage, current
-limits and anti-windup rule as the adaptive law: the integral uses the same rectangular
-rule ``S_k = S_{k−1} + Ts·E_k`` and the increment of a saturated joint is dropped.
+paper's PID and a fixed industrial joint controller. Its gains are written by a bandwidth
+of its own (the gain set's ``[pid]`` table, :class:`dsp_target.gains.FeedbackGains`):
+K_p = J_nom ω², K_d = 2ξω J_nom, K_i = integral_factor · ω · K_p; ``tools/tune.py`` tunes
+ω, ξ and the factor under the same objective and constraints as the adaptive law's
+rates. The named set ``pid-omega10`` keeps the adaptive law's initial PD (ω = 10 rad/s),
+the project's first, untuned baseline.
+
+:class:`PidFfLaw` (``pid-ff``) adds the nominal inertia as acceleration feedforward,
+τ += J_nom·q̈_r: what the adaptive law's P_A(0) gives it before any adaptation.
+
+The same output stage, current limits and anti-windup rule as the adaptive law: the
+integral uses the same rectangular rule ``S_k = S_{k−1} + Ts·E_k`` and the increment of a
+saturated joint is dropped.
 """
 
 from __future__ import annotations
@@ -38,12 +44,12 @@ class PidLaw:
         if len(gains.initial.nominal_inertia_kgm2) < n_joints:
             raise ControllerError(f"n_joints: {n_joints} exceeds the gain set's joints")
         self.n_joints = n_joints
-        kp, kd = gains.pd_gains(n_joints)
+        inertia = gains.initial.nominal_inertia_kgm2[:n_joints]
+        kp, kd, ki = gains.pid.gains(inertia)
         self.kp = np.array(kp, dtype=F32)
         self.kd = np.array(kd, dtype=F32)
-        self.ki = (self.kp * F32(gains.pid.integral_factor * gains.initial.omega_rad_s)).astype(
-            F32
-        )
+        self.ki = np.array(ki, dtype=F32)
+        self.inertia = np.array(inertia, dtype=F32)
         self._ts = F32(period_s)
         self._integral = np.zeros(n_joints, dtype=F32)
         self._integral_next = np.zeros(n_joints, dtype=F32)
@@ -81,3 +87,21 @@ class PidLaw:
             return
         np.logical_not(saturated, out=self._keep)
         np.copyto(self._integral, self._integral_next, where=self._keep)
+
+
+class PidFfLaw(PidLaw):
+    """The PID plus the nominal inertia's acceleration feedforward J_nom·q̈_r."""
+
+    def compute(
+        self,
+        error_rad: FloatArray,
+        error_rate_rad_s: FloatArray,
+        q_r_rad: FloatArray,
+        qd_r_rad_s: FloatArray,
+        qdd_r_rad_s2: FloatArray,
+    ) -> FloatArray:
+        """τ of the PID + J_nom·q̈_r (N·m, float32 (n,), overwritten next call)."""
+        torque = super().compute(error_rad, error_rate_rad_s, q_r_rad, qd_r_rad_s, qdd_r_rad_s2)
+        np.multiply(self.inertia, qdd_r_rad_s2, out=self._scratch)
+        torque += self._scratch
+        return torque

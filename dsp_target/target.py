@@ -66,7 +66,14 @@ import can
 import numpy as np
 import numpy.typing as npt
 
-from dualarm_hil.dsp_target.budget import C80_COSTS, DEFAULT_CLOCK, CostTable, DspClock, TickMeter
+from dualarm_hil.dsp_target.budget import (
+    C80_COSTS,
+    DEFAULT_CLOCK,
+    CostTable,
+    DspClock,
+    TickMeter,
+    law_options,
+)
 from dualarm_hil.dsp_target.controller import Controller
 from dualarm_hil.protocol import codec
 from dualarm_hil.protocol.codec import (
@@ -100,7 +107,7 @@ PERIOD_IDS = (codec.SENSOR_ID, *REFERENCE_IDS)
 OTHER_NODES_IDS = frozenset(
     {codec.COMMAND_ID, codec.STATUS_ID, codec.HEARTBEAT_IDS[NodeId.TARGET]}
 )
-KIND_OF_CONTROLLER = {codec.Controller.ADAPTIVE: "adaptive", codec.Controller.PID: "pid"}
+KIND_OF_CONTROLLER = {value: name for name, value in codec.CONTROLLER_KINDS.items()}
 DRIVE_OF_MODE = {DriveMode.CURRENT: "current", DriveMode.PWM: "pwm"}
 MODE_OF_DRIVE = {name: mode for mode, name in DRIVE_OF_MODE.items()}
 #: python-can / FrameError kind → the budget's receive stage.
@@ -269,7 +276,7 @@ class Target:
         self.stats = TargetStats()
         self.meter = TickMeter(
             controller.kind, self.config.structure, self.drive_mode, N_JOINTS,
-            self.config.costs, self.config.dsp_clock,
+            self.config.costs, self.config.dsp_clock, law_options(controller.gains),
         )
         self._guards = SequenceGuards(codec.COUNTER_WIDTH_BITS)
         self._pending: dict[int, SensorFrame | ReferenceFrame] = {}
@@ -432,7 +439,8 @@ class Target:
         if (kind, drive) != (self.controller.kind, self.drive_mode) and self._make_controller:
             self.controller = self._make_controller(kind, drive)
             self.drive_mode = drive
-            self.meter.configure(kind, self.config.structure, drive)
+            self.meter.configure(kind, self.config.structure, drive,
+                                 law_options(self.controller.gains))
         elif frame.reset_adaptation:
             self.controller.reset()
         self.controller.estimator.reset()

@@ -17,6 +17,7 @@ from typing import Any
 
 import tomli_w
 
+from dualarm_hil.protocol.codec import CONTROLLER_KINDS
 from dualarm_hil.protocol.named_files import list_names, resolve_named_toml
 from dualarm_hil.protocol.parameters import INERTIA_UNCERTAINTY, SAMPLING_PERIOD_S
 
@@ -27,7 +28,7 @@ else:  # pragma: no cover - exercised on 3.10 only
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 
-CONTROLLERS = ("adaptive", "pid")
+CONTROLLERS = tuple(CONTROLLER_KINDS)
 STRUCTURES = ("decentralized", "full")
 DRIVES = ("ideal", "pwm")
 CLOCKS = ("virtual", "wall")

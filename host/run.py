@@ -38,14 +38,15 @@ from dualarm_hil.host.logformats import bus_log_file_name, open_bus_log
 from dualarm_hil.host.rundir import new_run_dir, write_summary
 from dualarm_hil.host.target_proc import Babbler, ManagedTarget
 from dualarm_hil.host.telemetry import TelemetryWriter
+from dualarm_hil.protocol import codec
 from dualarm_hil.protocol.bus import BusSpec, open_bus
-from dualarm_hil.protocol.codec import Controller, DriveMode
+from dualarm_hil.protocol.codec import DriveMode
 from dualarm_hil.protocol.parameters import DSP_CYCLE_S, N_JOINTS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_TARGET = 0, 1, 2, 3
 
 DRIVE_MODES = {"ideal": DriveMode.CURRENT, "pwm": DriveMode.PWM}
-CONTROLLERS = {"adaptive": Controller.ADAPTIVE, "pid": Controller.PID}
+CONTROLLERS: dict[str, codec.Controller] = codec.CONTROLLER_KINDS
 
 
 @dataclass

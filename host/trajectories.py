@@ -348,6 +348,45 @@ class Hold:
         return _at_rest(self._q)
 
 
+class Settled:
+    """Hold the start pose for ``settle_s`` under control, then run ``inner`` from its t = 0.
+
+    A bench's start: brakes released at t = 0 with the arm at its start pose, the controller
+    holds it (the integrators take the gravity load) and the motion begins at ``settle_s``.
+    Every registered trajectory holds its start before its t = 0, so the shifted sample is the
+    whole of it. ``duration_s`` is the settle plus the inner duration; ``settle_s = 0`` is the
+    inner trajectory unchanged.
+    """
+
+    def __init__(self, inner: Trajectory, settle_s: float) -> None:
+        if not (math.isfinite(settle_s) and 0.0 <= settle_s <= 60.0):
+            raise TrajectoryError(f"settle_s: {settle_s!r} is out of range [0, 60]")
+        self.inner, self.settle_s = inner, float(settle_s)
+        self.duration_s = self.settle_s + inner.duration_s
+
+    def sample(self, t_s: float) -> Reference:
+        """The inner reference at t − settle_s."""
+        return self.inner.sample(t_s - self.settle_s)
+
+
+class Periodic:
+    """``inner`` (a rest-to-rest trajectory ending where it starts) repeated for
+    ``duration_s``: C² at the joins, since each repetition starts and ends at rest."""
+
+    def __init__(self, inner: Trajectory, duration_s: float) -> None:
+        start, end = inner.sample(0.0), inner.sample(inner.duration_s)
+        if np.abs(start.q_rad - end.q_rad).max() > 1e-9 or np.abs(end.qd_rad_s).max() > 1e-9:
+            raise TrajectoryError("periodic: the trajectory does not end at rest where it starts")
+        self.inner, self.duration_s = inner, float(duration_s)
+        self.period_s = inner.duration_s
+
+    def sample(self, t_s: float) -> Reference:
+        """The inner reference at t modulo its period (its start before 0 and after the end)."""
+        if t_s < 0.0 or t_s >= self.duration_s:
+            return self.inner.sample(0.0 if t_s >= self.duration_s else t_s)
+        return self.inner.sample(math.fmod(t_s, self.period_s))
+
+
 class FadedSinusoid:
     """q = center + A·w(t)·sin(2πft) per joint, w a C² window (smoothstep in and out).
 
@@ -670,6 +709,13 @@ def trajectory_sine(
     return FadedSinusoid(duration_s, amplitude, frequency, fade_s)
 
 
+def trajectory_c_periodic(duration_s: float = 60.0, period_s: float = 5.0) -> Trajectory:
+    """Set C (of ``period_s``) repeated for ``duration_s``: the long runs' trajectory."""
+    if not (math.isfinite(period_s) and 0.5 <= period_s <= duration_s):
+        raise TrajectoryError(f"period_s: {period_s!r} is out of range [0.5, {duration_s}]")
+    return Periodic(trajectory_c(period_s), duration_s)
+
+
 def trajectory_hold(duration_s: float = 5.0) -> Trajectory:
     """Stay at the neutral pose."""
     return Hold(duration_s)
@@ -718,6 +764,7 @@ def _per_joint(
 # --------------------------------------------------------------------- registry
 TRAJECTORIES: dict[str, Callable[..., Trajectory]] = {
     "C": trajectory_c,
+    "C-periodic": trajectory_c_periodic,
     "D": trajectory_d,
     "b-shape": trajectory_b_shape,
     "hold": trajectory_hold,
@@ -729,8 +776,12 @@ TRAJECTORIES: dict[str, Callable[..., Trajectory]] = {
 LIMIT_MARGIN_RAD = 0.05
 
 
-def make_trajectory(name: str, duration_s: float | None = None, **params: Any) -> Trajectory:
-    """Build a registered trajectory; check its parameters and joint limits."""
+def make_trajectory(
+    name: str, duration_s: float | None = None, settle_s: float = 0.0, **params: Any
+) -> Trajectory:
+    """Build a registered trajectory; check its parameters and joint limits.
+
+    ``settle_s`` > 0 holds the start pose that long first (:class:`Settled`)."""
     if name not in TRAJECTORIES:
         raise UnknownTrajectoryError(
             f"trajectory: {name!r} is not one of {', '.join(TRAJECTORIES)}"
@@ -749,7 +800,7 @@ def make_trajectory(name: str, duration_s: float | None = None, **params: Any) -
         params["duration_s"] = float(duration_s)
     trajectory = factory(**params)
     check_joint_limits(trajectory, LIMIT_MARGIN_RAD)
-    return trajectory
+    return Settled(trajectory, settle_s) if settle_s else trajectory
 
 
 def check_joint_limits(trajectory: Trajectory, margin_rad: float, samples: int = 401) -> None:

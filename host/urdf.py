@@ -11,11 +11,15 @@ a fixed ``torso`` base link at the world origin, two 4-joint arms on it.
 | j4 / j8 |           | link3 → link4             | (l3, 0, 0)           | x    |
 | fixed   |           | link4 → payload           | (l4, 0, 0)           | —    |
 
+The payload link's frame is the tool frame at the flange tip (the end effector of
+:mod:`host.kinematics`); its point mass sits at :data:`TOOL_OFFSET_M` in that frame,
+off the J4 roll axis, so the wrist (J4/J8) and the coupling terms of eq. (7) see it.
+
 Each link's centre of mass is at its middle. Table 1's inertia is about the centre
 of mass across the link's long axis; about the long axis a thin cylinder of
 ``link_radius_m`` (½·m·r²); link 4 (the 7 mm flange) takes Table 1's inertia on
-every axis. The ``payload`` link is a point mass at the end effector whose mass
-the plant changes at run time (:data:`EMPTY_PAYLOAD_KG` stands for "no payload").
+every axis. The ``payload`` link is a point mass at the tool offset whose mass the
+plant changes at run time (:data:`EMPTY_PAYLOAD_KG` stands for "no payload").
 
 ``uncertainty_factor`` scales every link mass and inertia: the plant's "true"
 parameters against the nominal ones (1.06 = the paper's +6 %). Rotor inertias are
@@ -34,6 +38,7 @@ from dualarm_hil.protocol.parameters import (
     ARM_GEOMETRY,
     JOINTS_PER_ARM,
     TABLE_1_ARM,
+    TOOL_OFFSET_M,
     LinkParameters,
     joint_limits_rad,
 )
@@ -161,7 +166,7 @@ def _payload(arm: int, mass_kg: float) -> str:
     i = PAYLOAD_POINT_INERTIA_KGM2
     return (
         f'  <link name="{payload_link_name(arm)}">\n'
-        f'    <inertial><origin xyz="0 0 0"/><mass value="{mass_kg!r}"/>'
+        f'    <inertial><origin xyz="{_xyz(TOOL_OFFSET_M)}"/><mass value="{mass_kg!r}"/>'
         f'<inertia ixx="{i!r}" iyy="{i!r}" izz="{i!r}" ixy="0" ixz="0" iyz="0"/></inertial>\n'
         "  </link>\n"
         f'  <joint name="{payload_link_name(arm)}_joint" type="fixed">'

@@ -83,6 +83,17 @@ class Controller(IntEnum):
     ADAPTIVE = 0
     PID = 1
     COMPUTED_TORQUE = 2
+    PID_FF = 3
+
+
+#: Controller name (as on the command line and in scenarios) → ARM.Controller value: the
+#: one list of controller names (dsp_target.controller.LAWS has a law for each).
+CONTROLLER_KINDS: dict[str, Controller] = {
+    "adaptive": Controller.ADAPTIVE,
+    "pid": Controller.PID,
+    "pid-ff": Controller.PID_FF,
+    "computed-torque": Controller.COMPUTED_TORQUE,
+}
 
 
 class ArmCommand(IntEnum):

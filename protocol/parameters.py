@@ -243,6 +243,14 @@ class ArmGeometry:
 ARM_GEOMETRY = ArmGeometry()
 
 
+#: Where a grasped payload's centre of mass sits, in the flange (link 4) frame at the flange
+#: tip, m (ours): 0.08 m from the J4 roll axis along the flange frame's −z (below the axis
+#: at q4 = 0, like the grasp point of fingers hanging from the flange). Off the roll axis,
+#: so the wrist feels the payload: ΔM₄₄ = m·0.08², and J4 carries m·g·0.08·sin-like gravity
+#: torque once it rolls.
+TOOL_OFFSET_M: tuple[float, float, float] = (0.0, 0.0, -0.08)
+
+
 def neutral_pose_rad() -> tuple[float, ...]:
     """Neutral pose of all 8 joints (rad)."""
     return ARM_GEOMETRY.neutral_rad * 2

@@ -33,6 +33,8 @@ COMMANDS: dict[str, str] = {
     "watch": "dualarm_hil.tools.watch:watch",
     "sweep": "dualarm_hil.host.sweep:sweep",
     "campaign": "dualarm_hil.host.campaign.command:campaign",
+    "tune": "dualarm_hil.tools.tune:tune",
+    "evaluate": "dualarm_hil.tools.evaluate:evaluate",
 }
 
 USAGE_EXIT_CODE = 2

@@ -54,6 +54,10 @@ class HandLaw:
         self.integral = {g: [[0.0] * n for _ in range(n)] for g in GAIN_ORDER}
         self.pi_integral = [0.0] * n
         self.a = a
+        if a.reading == "derived":  # (24)–(27): x1 integral, x2 proportional
+            self.rates = {g: (x2, x1, pe, ped) for g, (x1, x2, pe, ped) in self.rates.items()}
+        scale = {"A": 1.0, "B": 2 * xi * w, "C": w * w, "P": w * w, "V": 2 * xi * w}
+        self.reference = {g: [scale[g] * j[i] for i in range(n)] for g in GAIN_ORDER}
 
     def coupled(self, r: int, c: int) -> bool:
         return r == c or (self.full and r // 4 == c // 4)
@@ -68,10 +72,17 @@ class HandLaw:
             x1, x2, pe, ped = self.rates[g]
             x = signal[g]
             weighted = [pe * e[i] + ped * ed[i] for i in range(n)]
+            transposed = a.reading == "derived" and g in ("P", "V")
             for r in range(n):
+                decay = 1.0 - TS * a.leakage_rate * {
+                    "none": 0.0, "sigma": 1.0, "e": abs(weighted[r])}[a.leakage]
                 for c in range(n):
-                    outer = weighted[r] * x[c] if self.coupled(r, c) else 0.0
-                    integral = self.integral[g][r][c] + TS * outer
+                    outer = (x[r] * weighted[c] if transposed else weighted[r] * x[c]
+                             ) if self.coupled(r, c) else 0.0
+                    integral = max(decay, 0.0) * self.integral[g][r][c] + TS * outer
+                    if a.projection_ratio > 0 and x2 != 0:
+                        bound = a.projection_ratio * self.reference[g][r] / abs(x2)
+                        integral = min(max(integral, -bound), bound)
                     gain = x1 * outer + x2 * integral + self.initial[g][r][c]
                     tau[r] += gain * x[c]
                     if not saturated[r]:
@@ -271,3 +282,70 @@ def test_block_size(n_joints: int, structure: str, size: int) -> None:
 def test_bad_structure_refused(n_joints: int, structure: str, key: str) -> None:
     with pytest.raises(ControllerError, match=fr"^{key}: "):
         block_size(n_joints, structure)
+
+
+ROBUST_CASES = [
+    pytest.param({"reading": "derived"}, id="derived-reading"),
+    pytest.param({"leakage": "sigma", "leakage_rate": 40.0}, id="sigma-leakage"),
+    pytest.param({"leakage": "e", "leakage_rate": 300.0}, id="e-leakage"),
+    pytest.param({"projection_ratio": 1e-4}, id="projection"),
+    pytest.param({"reading": "derived", "leakage": "sigma", "leakage_rate": 5.0,
+                  "projection_ratio": 3e-4}, id="all"),
+]
+
+
+@pytest.mark.parametrize("options", ROBUST_CASES)
+@pytest.mark.parametrize("structure", STRUCTURE_CASES)
+def test_reading_leakage_projection_match_hand_computation(options: dict, structure: str) -> None:
+    gains = dataclasses.replace(GAINS, adaptation=dataclasses.replace(RATES, **options))
+    law = AdaptiveLaw(gains, n_joints=4, period_s=TS, structure=structure)
+    hand = HandLaw(gains, 4, full=structure == "full")
+    plain = AdaptiveLaw(GAINS, n_joints=4, period_s=TS, structure=structure)
+    differs = False
+    for tick in range(4):
+        signals = _signals(tick, 4)
+        torque = law.compute(*signals).copy()
+        law.commit(np.zeros(4, dtype=bool))
+        differs |= not np.allclose(torque, plain.compute(*signals), rtol=1e-5)
+        plain.commit(np.zeros(4, dtype=bool))
+        expected = hand.step(*[s.tolist() for s in signals])
+        np.testing.assert_allclose(torque, expected, rtol=2e-5, atol=1e-5, err_msg=f"tick {tick}")
+    assert differs, "the option changed nothing"
+
+
+def test_sigma_leakage_relaxes_the_gain_to_its_initial_value() -> None:
+    """After excitation stops, P_P's integral decays as (1 − σTs)^k; without leakage it stays."""
+    rates = _only(p2=5e4, p_p1=2.0)
+    zero = np.zeros(1, dtype=np.float32)
+    finals = {}
+    for leakage, sigma in (("none", 0.0), ("sigma", 2.0)):
+        gains = GainSet(adaptation=dataclasses.replace(rates, leakage=leakage, leakage_rate=sigma),
+                        initial=INITIAL)
+        law = AdaptiveLaw(gains, n_joints=1, period_s=TS, structure="decentralized")
+        for _ in range(200):  # excite
+            law.compute(np.full(1, 0.1, np.float32), zero, zero, zero, zero)
+            law.commit(np.zeros(1, dtype=bool))
+        excited = float(law.gain_matrix("P")[0, 0])
+        for _ in range(1000):  # 1 s at zero error
+            law.compute(zero, zero, zero, zero, zero)
+            law.commit(np.zeros(1, dtype=bool))
+        finals[leakage] = (excited, float(law.gain_matrix("P")[0, 0]))
+    initial = INITIAL.nominal_inertia_kgm2[0] * INITIAL.omega_rad_s**2
+    assert finals["none"][1] == pytest.approx(finals["none"][0])
+    adapted = finals["sigma"][0] - initial
+    assert finals["sigma"][1] - initial == pytest.approx(adapted * (1 - 2.0 * TS) ** 1000, rel=1e-3)
+
+
+def test_projection_bounds_the_adapted_gain_for_any_excitation() -> None:
+    rates = dataclasses.replace(_only(p2=5e4, v2=5e4, p_p1=2.0, p_v1=2.0), projection_ratio=0.5)
+    law = AdaptiveLaw(GainSet(adaptation=rates, initial=INITIAL), n_joints=1, period_s=TS,
+                      structure="decentralized")
+    zero = np.zeros(1, dtype=np.float32)
+    j, w = INITIAL.nominal_inertia_kgm2[0], INITIAL.omega_rad_s
+    for tick in range(3000):
+        e = np.full(1, 0.5 * (-1) ** (tick // 700), np.float32)
+        law.compute(e, -e, zero, zero, zero)
+        law.commit(np.zeros(1, dtype=bool))
+        assert abs(law.gain_matrix("P")[0, 0] - j * w * w) <= 0.5 * j * w * w * (1 + 1e-5)
+        # P_V(0) = 2ξωJ: with ρ < 1 the adapted damping stays positive
+        assert law.gain_matrix("V")[0, 0] >= 0.5 * 2 * w * j * (1 - 1e-5)

@@ -34,7 +34,7 @@ from dualarm_hil.tools.cli import main
 CASES = [
     pytest.param(kind, structure, drive, n, id=f"{kind}-{structure}-{drive}-n{n}")
     for kind, structure in (("adaptive", "full"), ("adaptive", "decentralized"),
-                            ("pid", "decentralized"))
+                            ("pid", "decentralized"), ("pid-ff", "decentralized"))
     for drive in ("current", "pwm")
     for n in (4, 8)
 ]
@@ -208,11 +208,11 @@ def test_budget_command_json_matches_the_model(capsys: pytest.CaptureFixture[str
         main(["budget", "--json", "--period", "0.0005", "--clock-ns", "25"])
     assert exit_info.value.code == 0
     data = json.loads(capsys.readouterr().out)
-    assert len(data["rows"]) == 9
+    assert len(data["rows"]) == 14  # 4 controllers × n = 2, 4, 8; computed torque 4, 8 only
     clock = DspClock(cycle_s=25e-9)
     for row in data["rows"]:
-        kind = "pid" if row["controller"] == "pid" else "adaptive"
-        structure = row["controller"].split("/")[1] if kind == "adaptive" else "decentralized"
+        kind, _, structure = row["controller"].partition("/")
+        structure = structure or "decentralized"
         expected = cycles_per_tick(kind, row["n"], structure, clock=clock)
         assert row["cycles"] == expected.cycles
         assert row["share_of_period"] == pytest.approx(expected.share_of_period(0.0005))
@@ -224,9 +224,10 @@ def test_budget_command_table_and_bad_option(capsys: pytest.CaptureFixture[str])
         main(["budget"])
     assert exit_info.value.code == 0
     out = capsys.readouterr().out.splitlines()
-    assert len(out) == 2 + 9
+    assert len(out) == 2 + 14
     last = out[-1].split()
-    assert last[0] == "pid" and last[2] == str(cycles_per_tick("pid", 8).cycles)
+    assert last[0] == "computed-torque"
+    assert last[2] == str(cycles_per_tick("computed-torque", 8).cycles)
     with pytest.raises(SystemExit) as exit_info:
         main(["budget", "--clock-ns", "0"])
     assert exit_info.value.code == 2

@@ -20,22 +20,41 @@ def test_paper_set_is_the_papers_list() -> None:
     assert gains.initial.xi == REFERENCE_MODEL.xi
 
 
-@pytest.mark.parametrize("name", ["paper", "tuned", "pid"])
+@pytest.mark.parametrize("name", list_gain_sets())
 def test_shipped_sets_load(name: str) -> None:
-    assert name in list_gain_sets()
     gains = load_gains(name)
     assert gains.name == name
     assert len(gains.initial.nominal_inertia_kgm2) == 8
 
 
-@pytest.mark.parametrize("name", ["paper", "tuned"])
-def test_pid_baseline_shares_the_adaptive_sets_initial_pd(name: str) -> None:
-    """Fair by construction: same ω, ξ, J_nom, integral rule and velocity filter."""
-    pid, other = load_gains("pid"), load_gains(name)
-    assert pid.initial == other.initial
-    assert pid.pid == other.pid
-    assert pid.velocity == other.velocity
-    assert pid.pd_gains(8) == other.pd_gains(8)
+def test_every_controller_has_its_default_and_the_omega10_sets_stay() -> None:
+    from dualarm_hil.dsp_target.controller import DEFAULT_GAINS
+
+    assert set(DEFAULT_GAINS.values()) | {"paper", "pid-omega10", "adaptive-omega10"} <= set(
+        list_gain_sets())
+    assert load_gains("pid-omega10").pid.omega_rad_s == REFERENCE_MODEL.omega_rad_s
+    assert load_gains("adaptive-omega10").initial.omega_rad_s == REFERENCE_MODEL.omega_rad_s
+
+
+def test_gain_set_round_trips_through_its_mapping() -> None:
+    from dualarm_hil.dsp_target.gains import gains_to_mapping
+
+    for name in list_gain_sets():
+        gains = load_gains(name)
+        assert gains_from_mapping(gains_to_mapping(gains), name) == gains
+
+
+@pytest.mark.parametrize(("table", "key", "value", "match"), [
+    ("adaptation", "reading", "sideways", "adaptation.reading"),
+    ("adaptation", "leakage", "always", "adaptation.leakage"),
+    ("adaptation", "leakage_rate", -1.0, "adaptation.leakage_rate"),
+    ("adaptation", "projection_ratio", -0.5, "adaptation.projection_ratio"),
+    ("computed_torque", "integral_factor", 2.5, "computed_torque.integral_factor"),
+    ("pid", "omega_rad_s", 0.0, "pid.omega_rad_s"),
+], ids=["reading", "leakage", "leakage-rate", "projection", "ct-routh", "pid-omega"])
+def test_new_keys_are_checked(table: str, key: str, value: Any, match: str) -> None:
+    with pytest.raises(GainsError, match=match):
+        gains_from_mapping({table: {key: value}})
 
 
 def test_values_override_defaults(tmp_path: Path) -> None:

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from dualarm_hil.dsp_target.adaptive import AdaptiveLaw
-from dualarm_hil.dsp_target.gains import GainSet, InitialGains, PidGains
+from dualarm_hil.dsp_target.gains import FeedbackGains, GainSet, InitialGains
 from dualarm_hil.dsp_target.pid import PidLaw
 
 TS = 0.001
 INITIAL = InitialGains(nominal_inertia_kgm2=(1.2, 0.8, 0.5, 0.1, 1.1, 0.9, 0.4, 0.05))
-GAINS = GainSet(initial=INITIAL, pid=PidGains(integral_factor=0.25))
+GAINS = GainSet(initial=INITIAL, pid=FeedbackGains(integral_factor=0.25))
 F32 = np.float32
 
 
@@ -73,14 +73,33 @@ def test_saturated_joint_does_not_integrate() -> None:
 @pytest.mark.parametrize("factor", [0.1, 1 / 3, 1.0, 1.9], ids=["0.1", "1/3", "1", "1.9"])
 def test_pid_loop_on_nominal_inertia_is_stable_below_two_xi(factor: float) -> None:
     """J s³ + K_d s² + K_p s + K_i has its roots in the left half-plane for factor < 2ξ."""
-    gains = dataclasses.replace(GAINS, pid=PidGains(integral_factor=factor))
+    gains = dataclasses.replace(GAINS, pid=FeedbackGains(integral_factor=factor))
     pid = PidLaw(gains, 1, TS)
     roots = np.roots([1.2, float(pid.kd[0]), float(pid.kp[0]), float(pid.ki[0])])
     assert np.all(roots.real < 0.0)
 
 
 def test_factor_two_xi_would_be_marginal() -> None:
-    gains = dataclasses.replace(GAINS, pid=PidGains(integral_factor=2.0))
+    gains = dataclasses.replace(GAINS, pid=FeedbackGains(integral_factor=2.0))
     pid = PidLaw(gains, 1, TS)
     roots = np.roots([1.2, float(pid.kd[0]), float(pid.kp[0]), float(pid.ki[0])])
     assert np.max(roots.real) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_pid_ff_adds_the_nominal_inertia_times_the_reference_acceleration() -> None:
+    from dualarm_hil.dsp_target.pid import PidFfLaw
+
+    pid, ff = PidLaw(GAINS, 2, TS), PidFfLaw(GAINS, 2, TS)
+    e, ed = np.array([0.1, 0.2], F32), np.array([0.3, 0.4], F32)
+    qdd_r = np.array([5.0, -3.0], F32)
+    plain = pid.compute(e, ed, np.zeros(2, F32), np.zeros(2, F32), qdd_r).copy()
+    with_ff = ff.compute(e, ed, np.zeros(2, F32), np.zeros(2, F32), qdd_r)
+    np.testing.assert_allclose(with_ff - plain, [1.2 * 5.0, 0.8 * -3.0], rtol=1e-6)
+
+
+def test_pid_bandwidth_is_its_own() -> None:
+    gains = dataclasses.replace(GAINS, pid=FeedbackGains(omega_rad_s=40.0, xi=0.7,
+                                                         integral_factor=0.2))
+    pid = PidLaw(gains, 1, TS)
+    np.testing.assert_allclose([pid.kp[0], pid.kd[0], pid.ki[0]],
+                               [1.2 * 1600, 1.2 * 2 * 0.7 * 40, 0.2 * 40 * 1.2 * 1600], rtol=1e-6)

@@ -253,7 +253,7 @@ def test_in_process_hold_compute_waits_the_modelled_time(loop) -> None:
     assert status.dsp_cycles == nominal_cycles(int(outputs[-1].saturated.sum()))
 
 
-def test_in_process_arm_switches_controller_and_refuses_computed_torque(loop) -> None:
+def test_in_process_arm_switches_controller_pid_then_computed_torque(loop) -> None:
     host, target, _ = loop
     host.arm(codec.Controller.PID, drive=DriveMode.PWM)
     pump(host, target)
@@ -265,7 +265,13 @@ def test_in_process_arm_switches_controller_and_refuses_computed_torque(loop) ->
     assert status.dsp_cycles == cycles_per_tick("pid", N, drive_mode="pwm").cycles
     host.arm(codec.Controller.COMPUTED_TORQUE)
     pump(host, target)
-    assert target.rejects.range == 1 and target.controller.kind == "pid"
+    assert target.rejects.range == 0 and target.controller.kind == "computed-torque"
+    _, (command, status) = step(host, target, 0)
+    assert command.mode == DriveMode.CURRENT
+    # the first tick after ARM (no previous count, clipped drives) differs by a few %
+    expected = cycles_per_tick("computed-torque", N).cycles
+    assert status.dsp_cycles == pytest.approx(expected, rel=0.05)
+    assert status.dsp_cycles > cycles_per_tick("pid", N).cycles + 1000
 
 
 # --------------------------------------------------------------------------- real process

@@ -15,6 +15,7 @@ from dualarm_hil.protocol.parameters import (
     JOINTS_PER_ARM,
     N_JOINTS,
     PAYLOADS_KG,
+    TOOL_OFFSET_M,
     joint_limits_rad,
     neutral_pose_rad,
     reflected_rotor_inertia_kgm2,
@@ -92,21 +93,31 @@ def test_joint_limit_stops_a_falling_arm(plant: DualArmPlant) -> None:
     assert upper_q2_rad - 0.05 < peak_q2_rad < upper_q2_rad + 0.02
 
 
-def _lever_arm_m(q_rad: np.ndarray, arm: int) -> float:
-    """Horizontal distance from the J2 axis to the end effector (host.kinematics)."""
+def _tool_point_m(q_arm: np.ndarray, arm: int) -> np.ndarray:
+    """World position of the grasped mass: TOOL_OFFSET_M in the end-effector frame."""
+    return (kinematics.link_frames(q_arm, arm)[-1] @ np.array([*TOOL_OFFSET_M, 1.0]))[:3]
+
+
+def _payload_gravity_nm(q_rad: np.ndarray, arm: int, mass_kg: float) -> np.ndarray:
+    """τ_j = a_j · ((p_tool − o_j) × m g ẑ), 4 joints: minus the weight's moment about each
+    axis, i.e. the torque that holds the point mass still."""
     q_arm = q_rad[arm * JOINTS_PER_ARM : (arm + 1) * JOINTS_PER_ARM]
-    j2_origin_m = kinematics.link_frames(q_arm, arm)[1][:3, 3]
-    offset_m = kinematics.end_effector_position_m(q_arm, arm) - j2_origin_m
-    return float(np.hypot(offset_m[0], offset_m[1]))
+    frames = kinematics.link_frames(q_arm, arm)
+    tool = _tool_point_m(q_arm, arm)
+    weight = np.array([0.0, 0.0, mass_kg * GRAVITY_M_S2])
+    axes = {"x": 0, "y": 1, "z": 2}
+    return np.array([
+        frames[j][:3, axes[kinematics.JOINT_AXES[j]]] @ np.cross(tool - frames[j][:3, 3], weight)
+        for j in range(JOINTS_PER_ARM)
+    ])
 
 
 @pytest.mark.parametrize("arm", [0, 1], ids=["left", "right"])
 @pytest.mark.parametrize("mass_kg", PAYLOADS_KG, ids=[f"{m:g}kg" for m in PAYLOADS_KG])
-def test_payload_changes_j2_gravity_torque_by_m_g_lever(
+def test_payload_at_the_tool_offset_changes_every_pitch_and_the_wrist_gravity_torque(
     plant: DualArmPlant, arm: int, mass_kg: float
 ) -> None:
-    q = NEUTRAL + np.array([0.4, -0.1, 0.2, 0.3, -0.5, 0.15, -0.3, 0.0])
-    j2 = arm * JOINTS_PER_ARM + 1
+    q = NEUTRAL + np.array([0.4, -0.1, -0.6, 1.0, -0.5, 0.15, -0.6, 0.8])  # forearms level-ish
     unloaded_nm = plant.gravity_torque_nm(q)
     plant.attach_payload(arm, mass_kg)
     try:
@@ -114,8 +125,10 @@ def test_payload_changes_j2_gravity_torque_by_m_g_lever(
         change_nm = plant.gravity_torque_nm(q) - unloaded_nm
     finally:
         plant.release_payload(arm)
-    expected_nm = mass_kg * GRAVITY_M_S2 * _lever_arm_m(q, arm)
-    assert -change_nm[j2] == pytest.approx(expected_nm, rel=1e-6)
+    joints = slice(arm * JOINTS_PER_ARM, (arm + 1) * JOINTS_PER_ARM)
+    expected_nm = _payload_gravity_nm(q, arm, mass_kg)
+    np.testing.assert_allclose(change_nm[joints], expected_nm, rtol=1e-6, atol=1e-9)
+    assert abs(change_nm[joints][3]) > 0.1 * mass_kg  # the wrist (J4/J8) feels it
     other_arm = slice((1 - arm) * JOINTS_PER_ARM, (2 - arm) * JOINTS_PER_ARM)
     assert np.abs(change_nm[other_arm]).max() < 1e-9
     assert plant.payload_kg == (0.0, 0.0)
@@ -148,9 +161,9 @@ def test_uncertainty_scales_the_mass_matrix_and_keeps_the_nominal_model() -> Non
             np.testing.assert_allclose(
                 plant.mass_matrix(q), 1.06 * nominal.mass_matrix(q), rtol=1e-5, atol=1e-9
             )
-            np.testing.assert_allclose(
+            np.testing.assert_allclose(  # atol: the unscaled 1e-6 kg "empty" payload
                 plant.gravity_torque_nm(q), 1.06 * nominal.gravity_torque_nm(q), rtol=1e-5,
-                atol=1e-9,
+                atol=1e-7,
             )
         expected_rotor = [reflected_rotor_inertia_kgm2(j) for j in range(N_JOINTS)]
         assert plant.reflected_inertia_kgm2.tolist() == expected_rotor  # rotors stay nominal
@@ -298,3 +311,17 @@ def test_bad_inputs_are_refused(plant: DualArmPlant) -> None:
         plant.attach_payload(2, 4.0)
     with pytest.raises(PlantError, match="payload of arm 1"):
         plant.attach_payload(1, -4.0)
+
+
+def test_payload_adds_m_d_squared_to_the_wrist_inertia(plant: DualArmPlant) -> None:
+    """ΔM₄₄ = m·d² with d the tool offset's distance from the J4 roll axis (eq. (7)'s D)."""
+    q = NEUTRAL + np.array([0.2, 0.1, -0.3, 0.9, 0.0, 0.0, 0.0, 0.0])
+    unloaded = plant.mass_matrix(q)
+    plant.attach_payload(0, 4.0)
+    try:
+        change = plant.mass_matrix(q) - unloaded
+    finally:
+        plant.release_payload(0)
+    distance_m = float(np.hypot(TOOL_OFFSET_M[1], TOOL_OFFSET_M[2]))
+    assert change[3, 3] == pytest.approx(4.0 * distance_m**2, rel=1e-6)
+    assert abs(change[2, 3]) > 1e-3  # the elbow–wrist coupling sees it too

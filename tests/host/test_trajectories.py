@@ -14,6 +14,7 @@ from dualarm_hil.host.trajectories import (
     MIRROR_SIGNS,
     TRAJECTORIES,
     BShapePath,
+    Periodic,
     PiecewisePolynomial,
     Trajectory,
     TrajectoryError,
@@ -50,6 +51,10 @@ def _join_times(traj: Trajectory) -> list[float]:
     """Where pieces join: breakpoints of polynomial parts, corners of the B."""
     if isinstance(traj, BShapePath):
         return traj.corner_times_s
+    if isinstance(traj, Periodic):  # the repetitions' joins and the inner joins of each
+        inner = _join_times(traj.inner)
+        starts = np.arange(0.0, traj.duration_s, traj.period_s)
+        return sorted({float(s + t) for s in starts for t in [0.0, *inner]} - {0.0})
     parts = getattr(traj, "_parts", [(None, traj)])
     joins = [t for _, p in parts if isinstance(p, PiecewisePolynomial) for t in p.breakpoints_s]
     return sorted(t for t in set(joins) if 0.0 < t < traj.duration_s)
@@ -345,3 +350,35 @@ def test_bad_parameters_give_a_one_line_error_naming_the_field(
     with pytest.raises(TrajectoryError) as caught:
         make_trajectory(name, **kwargs)
     assert field in str(caught.value) and "\n" not in str(caught.value)
+
+
+def test_settled_holds_the_start_then_runs_the_trajectory_shifted() -> None:
+    from dualarm_hil.host.trajectories import Settled
+
+    inner = make_trajectory("C")
+    settled = make_trajectory("C", settle_s=0.5)
+    assert isinstance(settled, Settled) and settled.duration_s == inner.duration_s + 0.5
+    start = inner.sample(0.0)
+    for t in (0.0, 0.2, 0.5):
+        held = settled.sample(t)
+        np.testing.assert_array_equal(held.q_rad, start.q_rad)
+        assert not held.qd_rad_s.any() and not held.qdd_rad_s2.any()
+    for t in (0.7, 2.3, 5.2):
+        np.testing.assert_array_equal(settled.sample(t).q_rad, inner.sample(t - 0.5).q_rad)
+    assert make_trajectory("C", settle_s=0.0).sample(1.0).q_rad.tolist() == (
+        inner.sample(1.0).q_rad.tolist())
+    with pytest.raises(TrajectoryError, match="settle_s"):
+        make_trajectory("C", settle_s=-1.0)
+
+
+def test_c_periodic_repeats_c_and_rests_at_the_joins() -> None:
+    periodic = make_trajectory("C-periodic", 20.0)
+    c = make_trajectory("C")
+    assert periodic.duration_s == 20.0
+    for t in (0.3, 2.7, 4.9):
+        for k in (0, 1, 3):
+            np.testing.assert_allclose(periodic.sample(t + 5.0 * k).q_rad, c.sample(t).q_rad,
+                                       atol=1e-12)
+    join = periodic.sample(10.0)
+    assert not join.qd_rad_s.any() and not join.qdd_rad_s2.any()
+    np.testing.assert_array_equal(periodic.sample(25.0).q_rad, c.sample(0.0).q_rad)

@@ -26,6 +26,7 @@ from dualarm_hil.protocol.parameters import (
     JOINTS_PER_ARM,
     N_JOINTS,
     TABLE_1_ARM,
+    TOOL_OFFSET_M,
     joint_limits_rad,
 )
 
@@ -66,6 +67,9 @@ def test_payload_link_is_fixed_at_the_flange_tip(arm: int) -> None:
     assert [float(v) for v in origin.split()] == [TABLE_1_ARM[3].length_m, 0.0, 0.0]  # type: ignore[union-attr]
     mass, _ = _inertial(root, payload_link_name(arm))
     assert mass == (4.0, 6.0)[arm]
+    link = next(e for e in root.iter("link") if e.get("name") == payload_link_name(arm))
+    com = link.find("inertial/origin").get("xyz")  # type: ignore[union-attr]
+    assert tuple(float(v) for v in com.split()) == TOOL_OFFSET_M  # type: ignore[union-attr]
     empty_mass, _ = _inertial(ET.fromstring(urdf_text()), payload_link_name(arm))
     assert empty_mass == EMPTY_PAYLOAD_KG
 

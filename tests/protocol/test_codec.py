@@ -257,7 +257,7 @@ BAD_ENCODES: dict[str, tuple[Callable[[], object], str]] = {
     "state-unknown": (lambda: codec.encode_status(1, 0, 4, [0] * 7), "State = 4 outside [0, 3]"),
     "reject-overflow": (lambda: codec.encode_status(1, 0, 0, [0, 65536] + [0] * 5),
                         "RejectLength = 65536 outside"),
-    "controller-unknown": (lambda: codec.encode_arm(1, ArmCommand.ARM, 3), "Controller = 3"),
+    "controller-unknown": (lambda: codec.encode_arm(1, ArmCommand.ARM, 4), "Controller = 4"),
     "alive-overflow": (lambda: codec.encode_arm(256, ArmCommand.ARM), "ARM.Alive = 256"),
     "node-unknown": (lambda: codec.encode_heartbeat(1, 3, 0),
                      "NodeId = 3 outside [1, 2] (1 HOST, 2 TARGET)"),
