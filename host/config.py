@@ -51,7 +51,9 @@ class RunConfig:
     | trajectory           | command-generator trajectory name                     |
     | payload_kg           | payload at each end effector, [left, right]           |
     | uncertainty          | plant inertia scale − 1 (0.06 = the paper's +6 %)     |
-    | duration_s           | simulated time of the run                             |
+    | duration_s           | simulated time of the trajectory (run: settle + it)   |
+    | settle_s             | start pose held under control first (brakes released  |
+    |                      | at t = 0); summary errors are scored after it         |
     | period_s             | control period Ts                                     |
     | substeps             | plant sub-steps per period (≥ 4)                      |
     | drive                | ideal (current) or pwm                                |
@@ -82,6 +84,7 @@ class RunConfig:
     payload_kg: list[float] = field(default_factory=lambda: [4.0, 4.0])
     uncertainty: float = INERTIA_UNCERTAINTY
     duration_s: float = 5.0
+    settle_s: float = 0.5
     period_s: float = SAMPLING_PERIOD_S
     substeps: int = 4
     drive: str = "ideal"
@@ -120,6 +123,7 @@ class RunConfig:
         _range("watchdog_periods", self.watchdog_periods, 1, 10_000)
         _range("pass_max_rms_position_error_rad", self.pass_max_rms_position_error_rad, 0.0, 10.0)
         _range("reentry_s", self.reentry_s, 1e-3, 60.0)
+        _range("settle_s", self.settle_s, 0.0, 60.0)
         _range("rearm_interval_periods", self.rearm_interval_periods, 1, 100_000)
         _range("realtime_priority", self.realtime_priority, 0, 99)
         _range("start_timeout_s", self.start_timeout_s, 0.1, 3600.0)
@@ -142,8 +146,8 @@ class RunConfig:
 
     @property
     def ticks(self) -> int:
-        """Number of control periods in the run."""
-        return max(1, round(self.duration_s / self.period_s))
+        """Number of control periods in the run (the settle hold, then the trajectory)."""
+        return max(1, round((self.settle_s + self.duration_s) / self.period_s))
 
     def to_toml(self) -> str:
         """The effective configuration, as saved in the run directory."""

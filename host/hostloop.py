@@ -146,6 +146,9 @@ class ControlPlan:
     drive_mode: DriveMode
     watchdog_periods: int = 3
     recovery: Recovery = field(default_factory=Recovery)
+    #: The summary's error and current figures count from this time on (the settle hold
+    #: before the trajectory is not scored).
+    scored_from_s: float = 0.0
 
 
 @dataclass
@@ -189,6 +192,7 @@ class Host:
         self.controller = plan.controller
         self.watchdog = Watchdog(plan.watchdog_periods)
         self.recovery = plan.recovery
+        self._scored_from_s = plan.scored_from_s - 1e-12
         self.faults = faults.injector
         self.target = faults.target
         self.babbler = faults.babbler
@@ -627,7 +631,8 @@ class Host:
                          ref: Reference, record: TickRecord) -> None:
         qd_est = self._velocity_estimate(counts)
         e = ref.q_rad - state.q_rad
-        self.stats.add(e, ref.qd_rad_s - state.qd_rad_s, self.drive.current_a)
+        if t_k >= self._scored_from_s:
+            self.stats.add(e, ref.qd_rad_s - state.qd_rad_s, self.drive.current_a)
         if self.telemetry is None:
             return
         per_joint = [ref.q_rad, state.q_rad, ref.qd_rad_s, state.qd_rad_s, qd_est, e,

@@ -52,6 +52,7 @@ SHADES = {  # kind of window -> (colour, alpha, legend label)
     "fault": ("tab:orange", 0.18, "fault active"),
     "safe": ("tab:red", 0.22, "safe state"),
     "settle": ("tab:green", 0.18, "re-entry (settle)"),
+    "hold": ("tab:grey", 0.15, "start hold (settle_s, not scored)"),
 }
 
 
@@ -108,6 +109,9 @@ def run_windows(telemetry: Telemetry, summary: dict[str, Any],
     t_s = telemetry.column("t_s")
     period_s = float(t_s[1] - t_s[0]) if len(t_s) > 1 else 1e-3
     windows = Windows()
+    settle_s = float(summary.get("settle_s") or 0.0)
+    if settle_s > 0:
+        windows.add("hold", 0.0, settle_s)
     started: dict[str, float] = {}
     for event in summary.get("fault_events") or []:
         name, t = event.get("fault", "?"), float(event.get("t_s", 0.0))

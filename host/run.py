@@ -120,12 +120,20 @@ def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
         watchdog_periods=config.watchdog_periods,
         recovery=Recovery(config.recover, config.recover_reset_adaptation, config.reentry_s,
                           config.rearm_interval_periods),
+        scored_from_s=task.settle_s,
     )
     faults = FaultLayer(FaultInjector(parse_faults(config.faults), seed=config.seed),
                         target=target, babbler=babbler)
     recorder = Recorder(TelemetryWriter(run_dir / "telemetry.csv"),
                         open_bus_log(run_dir, config.bus_log, channel, config.start_unix_s))
     return Host(machine, bus, clock, plan, faults, recorder)
+
+
+def _settle_s(config: RunConfig) -> float:
+    """The run's settle hold (0 for tasks that bring their own start dwell)."""
+    from dualarm_hil.host.tasks import task_class
+
+    return config.settle_s if task_class(config.trajectory).SETTLES else 0.0
 
 
 def summarize(config: RunConfig, host: Host | None, model: LinkTiming, wall_time_s: float,
@@ -141,6 +149,7 @@ def summarize(config: RunConfig, host: Host | None, model: LinkTiming, wall_time
         "clock": config.clock,
         "drive": config.drive,
         "trajectory": config.trajectory,
+        "settle_s": _settle_s(config),
         "payload_kg": config.payload_kg,
         "uncertainty": config.uncertainty,
         "seed": config.seed,

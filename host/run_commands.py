@@ -36,7 +36,11 @@ def _run_options(command: Any) -> Any:
         click.option("--uncertainty", type=float,
                      help="Plant inertia scale - 1, e.g. 0.06 for the paper's +6 %."),
         click.option("--trajectory", help="Command-generator trajectory (C, D, b-shape, ...)."),
-        click.option("--duration", "duration_s", type=float, help="Simulated time, s."),
+        click.option("--duration", "duration_s", type=float,
+                     help="Simulated time of the trajectory, s (the run adds --settle)."),
+        click.option("--settle", "settle_s", type=float,
+                     help="Hold of the start pose before the trajectory, s (scenario default "
+                          "0.5; 0 starts the trajectory at t = 0)."),
         click.option("--period", "period_s", type=float, help="Control period Ts, s."),
         click.option("--drive", type=click.Choice(DRIVES), help="Drive model."),
         click.option("--clock", type=click.Choice(CLOCKS), help="virtual (lock-step) or wall."),

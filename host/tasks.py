@@ -37,10 +37,16 @@ class Task:
 
     #: key -> (default, low, high)
     PARAMS: ClassVar[dict[str, tuple[float, float, float]]] = {}
+    #: Whether the task's trajectory and metrics take the settle hold before the trajectory
+    #: (tasks with their own start dwell and timing run with settle_s = 0).
+    SETTLES: ClassVar[bool] = True
 
-    def __init__(self, trajectory: str, params: Mapping[str, float]) -> None:
+    def __init__(self, trajectory: str, params: Mapping[str, float],
+                 settle_s: float = 0.0) -> None:
         self.trajectory_name = trajectory
         self.params = self.check(trajectory, params)
+        #: The settle hold this run really has (s).
+        self.settle_s = settle_s if self.SETTLES else 0.0
 
     @classmethod
     def check(cls, trajectory: str, params: Mapping[str, float]) -> dict[str, float]:
@@ -66,10 +72,10 @@ class Task:
         return DualArmPlant(config)
 
     def make_trajectory(self) -> Trajectory:
-        """The command generator's trajectory."""
+        """The command generator's trajectory (after the settle hold)."""
         from dualarm_hil.host.trajectories import make_trajectory
 
-        return make_trajectory(self.trajectory_name)
+        return make_trajectory(self.trajectory_name, settle_s=self.settle_s)
 
     def summary(self, run_dir: Path, telemetry: Telemetry) -> dict[str, Any]:
         """Entries added to summary.json after the run."""
@@ -106,6 +112,7 @@ class RepeatabilityTask(Task):
         "cycles": (30.0, 2.0, 1000.0), "move_s": (0.55, 0.05, 60.0),
         "dwell_s": (0.3, 0.05, 60.0),
     }
+    SETTLES: ClassVar[bool] = False  # the cycles start with their own dwell
 
     def _test(self) -> Any:
         from dualarm_hil.host.repeatability import RepeatabilityCycles
@@ -155,7 +162,7 @@ def task_class(trajectory: str) -> type[Task]:
 
 def task_for(config: RunConfig) -> Task:
     """The task of a run configuration."""
-    return task_class(config.trajectory)(config.trajectory, config.task)
+    return task_class(config.trajectory)(config.trajectory, config.task, config.settle_s)
 
 
 def task_results(task: Task, run_dir: Path, title: str, plot: bool) -> dict[str, Any]:

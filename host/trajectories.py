@@ -368,6 +368,10 @@ class Settled:
         """The inner reference at t − settle_s."""
         return self.inner.sample(t_s - self.settle_s)
 
+    def cartesian_m(self, t_s: float, arm: int) -> tuple[Vector, Vector, Vector]:
+        """A Cartesian path's hand position, velocity, acceleration at t − settle_s."""
+        return self.inner.cartesian_m(t_s - self.settle_s, arm)  # type: ignore[attr-defined]
+
 
 class Periodic:
     """``inner`` (a rest-to-rest trajectory ending where it starts) repeated for

@@ -289,6 +289,31 @@ def evaluate_all(cases: Sequence[Case], entries: Sequence[Entry], out_dir: Path,
     return evaluation
 
 
+def available(entries: Sequence[Entry]) -> list[Entry]:
+    """The entries whose gain set is shipped; the others are reported and left out."""
+    from dualarm_hil.dsp_target.gains import list_gain_sets
+
+    shipped = set(list_gain_sets())
+    for entry in entries:
+        if entry.gains not in shipped:
+            click.echo(f"evaluate: {entry.label} left out: no gain set {entry.gains!r} (make it "
+                       f"with dualarm-hil tune)", err=True)
+    return [e for e in entries if e.gains in shipped]
+
+
+BLOCK_BEGIN, BLOCK_END = "<!-- evaluate:begin -->", "<!-- evaluate:end -->"
+
+
+def replace_block(path: Path, text: str) -> None:
+    """Put ``text`` between the evaluate markers of ``path`` (a README)."""
+    content = path.read_text()
+    if BLOCK_BEGIN not in content or BLOCK_END not in content:
+        raise click.UsageError(f"--readme: {path} has no {BLOCK_BEGIN} … {BLOCK_END} block")
+    head, rest = content.split(BLOCK_BEGIN, 1)
+    _, tail = rest.split(BLOCK_END, 1)
+    path.write_text(f"{head}{BLOCK_BEGIN}\n{text}{BLOCK_END}{tail}")
+
+
 @click.command("evaluate")
 @click.option("--quick", is_flag=True, help="The short evaluation set (three 2.5 s scenarios).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary rows as JSON.")
@@ -298,10 +323,12 @@ def evaluate_all(cases: Sequence[Case], entries: Sequence[Entry], out_dir: Path,
               help="Runs in parallel (default: the number of CPUs).")
 @click.option("--controller", "only", multiple=True,
               help="Evaluate only these gain sets (repeatable), e.g. --controller pid.")
+@click.option("--readme", type=click.Path(dir_okay=False, exists=True, path_type=Path),
+              default=None, help="Replace the README's evaluate block with the tables.")
 def evaluate(quick: bool, as_json: bool, out: Path, jobs: int | None,
-             only: tuple[str, ...]) -> int:
+             only: tuple[str, ...], readme: Path | None) -> int:
     """Run every controller over the evaluation set on the real bus; write table and plot."""
-    entries = [e for e in CONTROLLERS if not only or e.gains in only]
+    entries = available([e for e in CONTROLLERS if not only or e.gains in only])
     if not entries:
         raise click.UsageError(f"--controller: none of {', '.join(only)} is one of "
                                + ", ".join(e.gains for e in CONTROLLERS))
@@ -316,6 +343,8 @@ def evaluate(quick: bool, as_json: bool, out: Path, jobs: int | None,
         "runs": [asdict(r) for r in evaluation.results]}, indent=2))
     (out / "evaluation.md").write_text(evaluation.markdown(command))
     evaluation.plot(out / "evaluation.png")
+    if readme is not None:
+        replace_block(readme, evaluation.markdown(command))
     if as_json:
         click.echo(json.dumps(evaluation.summary_rows(), indent=2))
     else:

@@ -40,6 +40,7 @@ import click
 import numpy as np
 
 from dualarm_hil.host.campaign.command import sigterm_interrupts
+from dualarm_hil.host.config import CONTROLLERS
 from dualarm_hil.host.sweep.grid import (
     MAX_AXES,
     MAX_VALUES_PER_AXIS,
@@ -139,7 +140,7 @@ def _sweep_dir(out: Path | None, sweep_id: str) -> Path:
                    "(1 or 2 axes), without one it is applied at every point.")
 @click.option("--scenario", default="paper-joint-4kg", show_default=True,
               help="Scenario name (scenarios/NAME.toml) or a TOML file.")
-@click.option("--controller", type=click.Choice(("adaptive", "pid")), help="Control law.")
+@click.option("--controller", type=click.Choice(CONTROLLERS), help="Control law.")
 @click.option("--duration", "duration_s", type=float, help="Simulated time of each run, s.")
 @click.option("--drive", type=click.Choice(("ideal", "pwm")), help="Drive model.")
 @click.option("--seed", type=int, help="Seed of every run (the same at every point).")

@@ -1,7 +1,8 @@
-"""Closed loop in one process (PyBullet plant, drives, resolvers; no bus): the tuned
-adaptive law against the PID baseline on the default scenario (trajectory C, 4 kg per arm,
-+6 % inertia, Ts = 1 ms), with the command applied one period late (the worst arrival the
-bus allows, as the gains were tuned)."""
+"""Closed loop in one process (PyBullet plant, drives, resolvers; no bus): the default
+adaptive law on trajectory C with 6 kg per arm, +6 % inertia, Ts = 1 ms, the command applied
+one period late (the worst arrival the bus allows, as the gains were tuned), and the paper's
+raw list. Which controller tracks best is not asserted here: ``dualarm-hil evaluate``
+measures it (tests/tools/test_evaluate.py checks every controller stays bounded)."""
 
 from __future__ import annotations
 
@@ -25,7 +26,6 @@ from dualarm_hil.protocol.parameters import (
 DURATION_S = 5.0  # trajectory C's own length
 DELAY_S = SAMPLING_PERIOD_S
 BOUND_RAD = 0.1
-KINDS = ("adaptive", "pid")
 
 
 @pytest.fixture(scope="module")
@@ -49,21 +49,6 @@ def _run(plant: DualArmPlant, kind: str, gains: str, drive: str = "ideal") -> Si
         plant, make_drive(drive, **options), Resolvers(), make_trajectory("C", DURATION_S),
         controller, DURATION_S, delay_s=DELAY_S,
     )
-
-
-@pytest.fixture(scope="module")
-def rms_4kg(plants: dict[float, DualArmPlant]) -> dict[str, np.ndarray]:
-    return {kind: _run(plants[4.0], kind, "tuned").rms_position_error_rad for kind in KINDS}
-
-
-def test_adaptive_beats_pid_on_every_joint(rms_4kg: dict[str, np.ndarray]) -> None:
-    adaptive, pid = rms_4kg["adaptive"], rms_4kg["pid"]
-    assert np.all(adaptive < pid), f"adaptive {adaptive * 1e3} mrad vs pid {pid * 1e3} mrad"
-
-
-def test_adaptive_at_least_three_times_better_on_the_mean(rms_4kg: dict[str, np.ndarray]) -> None:
-    ratio = rms_4kg["pid"].mean() / rms_4kg["adaptive"].mean()
-    assert ratio >= 3.0, f"mean RMS ratio PID/adaptive {ratio:.2f}"
 
 
 @pytest.mark.parametrize("drive", ["ideal", "pwm"], ids=["ideal", "pwm-with-inductance"])

@@ -121,13 +121,13 @@ def expected_command(controller: Controller, values, outputs: list | None = None
     return out.command.astype(F32).tolist()
 
 
-def nominal_cycles(saturated: int) -> int:
+def nominal_cycles(saturated: int, kind: str = "adaptive", drive: str = "current") -> int:
     """Cycles of a tick with every frame in and ``saturated`` drives clipped.
 
     A clipped joint skips its gain integrals (anti-windup), so it costs fewer cycles.
     """
-    parts = io_ops(N, "current")
-    _add_parts(parts, compute_ops("adaptive", N, "decentralized", "current", saturated))
+    parts = io_ops(N, drive)
+    _add_parts(parts, compute_ops(kind, N, "decentralized", drive, saturated))
     return CycleCount(parts, C80_COSTS, DEFAULT_CLOCK).cycles
 
 
@@ -257,12 +257,13 @@ def test_in_process_arm_switches_controller_pid_then_computed_torque(loop) -> No
     host, target, _ = loop
     host.arm(codec.Controller.PID, drive=DriveMode.PWM)
     pump(host, target)
-    mirror = reference_controller("pid", "pwm")
+    mirror, outputs = reference_controller("pid", "pwm"), []
     for tick in range(2):
         values, (command, status) = step(host, target, tick)
         assert command.mode == DriveMode.PWM
-        assert list(command.commands) == expected_command(mirror, values)
-    assert status.dsp_cycles == cycles_per_tick("pid", N, drive_mode="pwm").cycles
+        assert list(command.commands) == expected_command(mirror, values, outputs)
+    clipped = int(outputs[-1].saturated.sum())
+    assert status.dsp_cycles == nominal_cycles(clipped, "pid", "pwm")
     host.arm(codec.Controller.COMPUTED_TORQUE)
     pump(host, target)
     assert target.rejects.range == 0 and target.controller.kind == "computed-torque"

@@ -124,7 +124,7 @@ def test_safe_state_then_recovery(runner: HilRunner, baseline: HilRun, spec: str
     assert run.exit_code == 1  # completed, but the safe state was entered
     events = [e["event"] for e in run.summary["safe_state_events"]]
     assert events == ["enter", "recovered"]
-    assert run.summary["ticks"] == int(DURATION_S * 1000)
+    assert run.summary["ticks"] == round((run.summary["settle_s"] + DURATION_S) * 1000)
     assert not run.summary["in_safe_state_at_end"]
     ratio = _final_rms(run) / _final_rms(baseline)
     assert ratio <= RECOVERED_MULTIPLE, f"final error {ratio:.2f}x the fault-free run's"
@@ -248,7 +248,7 @@ def test_faults_act_on_the_wall_clock(runner: HilRunner, spec: str) -> None:
     run = runner(duration=2.0, clock="wall", faults=[spec], watchdog_periods=10000)
     summary = run.summary
     assert run.exit_code == 0, summary["exit_reason"]
-    assert summary["ticks"] == 2000
+    assert summary["ticks"] == round((summary["settle_s"] + 2.0) * 1000)
     target, host = summary["frames_rejected"]["target"], summary["frames_rejected"]["host"]
     kind = spec.split("=")[0].split("@")[0]
     assert [e["event"] for e in summary["fault_events"]][:1] == ["start"]

@@ -54,7 +54,8 @@ def test_scalar_payload_applies_to_both_hands_and_ints_become_floats() -> None:
     config = config_from_mapping({"payload_kg": 6, "duration_s": 2}).validate()
     assert config.payload_kg == [6.0, 6.0]
     assert isinstance(config.duration_s, float)
-    assert config.ticks == 2000
+    assert config.settle_s == 0.5  # the default hold before the trajectory
+    assert config.ticks == 2500
 
 
 def test_scenario_file_errors(tmp_path: Path) -> None:
