@@ -19,8 +19,10 @@ the resolvers' quantization, the drives' current limits, the target's float32 la
   bus schedule allows), Ts = 1 ms;
 * **search** (:func:`search`), the same for all: :data:`SOBOL_POINTS` scrambled Sobol points
   of the parameter box (scipy.stats.qmc, seeded) plus the start point, then a coordinate
-  line search from the best feasible one (steps 1/4, 1/8, 1/16 of the box, coordinate order
-  shuffled by the seed); at most ``--budget`` candidate evaluations (stress runs included).
+  line search from the best feasible one that passes the stress runs (steps 1/4, 1/8, 1/16
+  of the box, coordinate order shuffled by the seed); if none is feasible, from the least
+  infeasible one, an infeasible candidate costing :data:`PENALTY_RAD` × (1 + its constraint
+  violation); at most ``--budget`` candidate evaluations (stress runs included).
 
 Parameters (:class:`Space` per controller kind):
 
@@ -72,6 +74,11 @@ RATE_MARGIN = 3.0
 DEGRADATION_LIMIT = 2.0
 SETTLE_S = 0.5
 SOBOL_POINTS = 8
+#: Cost of an infeasible candidate: PENALTY_RAD × (1 + its constraint violation), above any
+#: feasible cost, so the line search can walk out of an infeasible region (it only ever
+#: returns a feasible point that passed the stress runs).
+PENALTY_RAD = 10.0
+MAX_VIOLATION = 100.0
 STEPS = (0.25, 0.125, 0.0625)
 DEFAULT_BUDGET = 40
 RATE_NAMES = ("a1", "a2", "b1", "b2", "c1", "c2", "p1", "p2", "v1", "v2")
@@ -189,6 +196,13 @@ class Score:
     @property
     def feasible(self) -> bool:
         return self.bounded and self.chatter <= CHATTER_SHARE
+
+    @property
+    def violation(self) -> float:
+        """How far the run is outside the constraints (0 when feasible; capped)."""
+        excess = max(0.0, self.max_rad / BOUND_RAD - 1.0) + max(0.0, self.chatter / CHATTER_SHARE
+                                                                 - 1.0)
+        return min(excess if math.isfinite(excess) else MAX_VIOLATION, MAX_VIOLATION)
 
 
 def score(result: SimResult, scenario: Scenario) -> Score:
@@ -370,20 +384,22 @@ def search(
         log.trials[-1].note = "stress ok" if verdict else "stress REFUSED"
         return verdict
 
+    def feasible(c: float) -> bool:
+        return c < PENALTY_RAD
+
     dims = len(start)
     sobol = qmc.Sobol(dims, scramble=True, seed=seed).random(SOBOL_POINTS)
     best: tuple[float, ...] | None = None
-    best_cost = math.inf
     try:
         candidates = [start, *(tuple(float(v) for v in row) for row in sobol)]
         ranked = sorted(((f(x), x) for x in candidates), key=lambda item: item[0])
+        current, current_cost = tuple(round(v, 6) for v in ranked[0][1]), ranked[0][0]
         for c, x in ranked:
-            if math.isfinite(c) and ok(x, c):
-                best, best_cost = tuple(round(v, 6) for v in x), c
+            if feasible(c) and ok(x, c):
+                best = tuple(round(v, 6) for v in x)
+                current, current_cost = best, c
                 log.accepted.append(Trial(best, c))
                 break
-        if best is None:
-            return None
         rng = random.Random(seed)
         for step in STEPS:
             order = list(range(dims))
@@ -392,16 +408,18 @@ def search(
                 for direction in (1.0, -1.0):
                     moved = False
                     while True:
-                        trial = list(best)
-                        trial[d] = round(best[d] + direction * step, 6)
+                        trial = list(current)
+                        trial[d] = round(current[d] + direction * step, 6)
                         if not 0.0 <= trial[d] <= 1.0:
                             break
                         t = tuple(trial)
                         c = f(t)
-                        if c >= best_cost or not ok(t, c):
+                        if c >= current_cost or (feasible(c) and not ok(t, c)):
                             break
-                        best, best_cost, moved = t, c, True
-                        log.accepted.append(Trial(best, c))
+                        current, current_cost, moved = t, c, True
+                        if feasible(c):
+                            best = t
+                            log.accepted.append(Trial(best, c))
                     if moved:
                         break
     except OutOfBudget:
@@ -437,17 +455,17 @@ class Tuner:
         return score(result, scenario)
 
     def cost(self, x: Sequence[float]) -> float:
-        """Mean over the tuning set of the mean RMS error; ∞ if a run breaks a constraint."""
+        """Mean over the tuning set of the mean RMS error (rad); a candidate breaking a
+        constraint on any run costs PENALTY_RAD × (1 + the summed violation)."""
         gains = self.gains(x)
-        costs = []
-        for scenario in TUNING_SET:
-            s = self.evaluate(gains, scenario)
+        scores = [self.evaluate(gains, scenario) for scenario in TUNING_SET]
+        for scenario, s in zip(TUNING_SET, scores, strict=True):
             if not s.feasible:
                 self.echo(f"    {scenario.name}: max |E| {s.max_rad * 1e3:.0f} mrad, chatter "
                           f"{s.chatter:.2%}: REFUSED")
-                return math.inf
-            costs.append(s.mean_rms_rad)
-        return float(np.mean(costs))
+        if all(s.feasible for s in scores):
+            return float(np.mean([s.mean_rms_rad for s in scores]))
+        return PENALTY_RAD * (1.0 + sum(s.violation for s in scores))
 
     def stress_ok(self, x: Sequence[float], nominal: float) -> bool:
         gains = self.gains(x)
@@ -499,7 +517,8 @@ def gain_file_text(
         "# Evaluated (box coordinates -> cost mrad, note):",
     ]
     for trial in log.trials:
-        cost = f"{trial.cost * 1e3:.3f}" if math.isfinite(trial.cost) else "inf"
+        cost = f"{trial.cost * 1e3:.3f}" if trial.cost < PENALTY_RAD else (
+            f"infeasible (violation {trial.cost / PENALTY_RAD - 1:.2f})")
         lines.append(f"#   {_fmt(trial.point)} -> {cost} {trial.note}".rstrip())
     values = tuner.values(log.accepted[-1].point)
     lines.append("# Chosen: " + ", ".join(f"{k} = {v:.6g}" for k, v in values.items()))
