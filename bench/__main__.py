@@ -9,6 +9,7 @@ wallclock  60 s at 1 kHz, 30 s at 2 kHz, 2 s with the default watchdog          
 budget     ``dualarm-hil budget --json`` (n = 2, 4, 8 at 1 ms)                      ~2 s
 scaling    plant/law per joint count; 1, 2, 4 scenarios at once (3 s each)         ~1 min
 accuracy   plant vs a fine reference (2 s closed loop, 3 schemes); arrival error   ~1 min
+campaign   16-run campaign on 1 and 2 LocalCluster workers; overhead per task      ~2 min
 =========  =====================================================================  =======
 
 Writes bench/results.json (every figure and the machine) and the generated part of
@@ -29,7 +30,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench import accuracy, floor, lockstep, scaling, wallclock
+from bench import accuracy, campaign, floor, lockstep, scaling, wallclock
 from bench.report import (
     BenchError,
     goal_rows,
@@ -40,7 +41,7 @@ from bench.report import (
     text_table,
 )
 
-PARTS = ("floor", "lockstep", "wallclock", "budget", "scaling", "accuracy")
+PARTS = ("floor", "lockstep", "wallclock", "budget", "scaling", "accuracy", "campaign")
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS_PATH = Path(__file__).with_name("results.json")
 BENCHMARKS_PATH = ROOT / "BENCHMARKS.md"
@@ -98,6 +99,10 @@ def run_parts(parts: tuple[str, ...], workdir: Path, quick: bool) -> dict[str, A
             elif part == "accuracy":
                 results["accuracy"] = accuracy.run(workdir / "accuracy", 0.3 if quick else
                                                    accuracy.DURATION_S)
+            elif part == "campaign":
+                runs, duration = (4, 0.3) if quick else (campaign.RUNS, campaign.DURATION_S)
+                results["campaign"] = campaign.run(workdir / "campaign", runs=runs,
+                                                   duration_s=duration)
         except (BenchError, subprocess.SubprocessError, OSError, KeyError, ValueError) as error:
             results[part] = {"error": f"{type(error).__name__}: {error}"}
         print(f"bench: {part} done in {time.perf_counter() - part_started:.0f} s",
@@ -143,6 +148,8 @@ def all_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
     rows = goal_rows(results) + error_rows(results)
     if isinstance(results.get("scaling"), dict) and "error" not in results["scaling"]:
         rows += scaling_rows(results["scaling"])
+    if isinstance(results.get("campaign"), dict) and "error" not in results["campaign"]:
+        rows += campaign.rows(results["campaign"])
     return rows
 
 

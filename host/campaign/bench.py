@@ -18,6 +18,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import uuid
@@ -96,10 +97,7 @@ class BenchResult:
 
 def run_bench(task: Task) -> BenchResult:
     """Run one bench in a fresh run directory and return its outcome (never raises for it)."""
-    run_dir = Path(task.run_dir)
-    if run_dir.exists():  # left by an attempt on a worker that was lost
-        shutil.rmtree(run_dir, ignore_errors=True)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = _fresh_dir(Path(task.run_dir))
     args = task.prepare(run_dir)
     started_s = time.perf_counter()
     code = run_process(args, run_dir / "run.log", task.timeout_s)
@@ -108,6 +106,21 @@ def run_bench(task: Task) -> BenchResult:
     archive = zip_dir(run_dir) if task.gather else None
     return BenchResult(task.key, code, reason, summary, time.perf_counter() - started_s,
                        socket.gethostname(), str(run_dir), archive)
+
+
+def _fresh_dir(wanted: Path) -> Path:
+    """An empty run directory: the path asked for, or, on a worker where it cannot be made
+    (another machine, another user), the same tail under this machine's temporary folder."""
+    for run_dir in (wanted, Path(tempfile.gettempdir()) / "dualarm-hil-campaigns" /
+                    Path(*wanted.parts[-3:])):
+        if run_dir.exists():  # left by an attempt on a worker that was lost
+            shutil.rmtree(run_dir, ignore_errors=True)
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        return run_dir
+    raise OSError(f"cannot create a run directory for {wanted} on {socket.gethostname()}")
 
 
 def run_process(args: Sequence[str], log_path: Path, timeout_s: float) -> int | None:

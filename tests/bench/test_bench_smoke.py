@@ -176,3 +176,14 @@ def test_benchmarks_markdown_replaces_only_the_generated_block(tmp_path: Path) -
     assert "hand-written" in text and "after" in text and "old table" not in text
     assert "3393, 17.0 %" in text and "MISSED" in text
     json.dumps(results)  # the results stay serialisable
+
+
+def test_campaign_rows_split_the_overhead_per_task() -> None:
+    from bench import campaign
+
+    entry = {"workers": 2, "runs": 16, "duration_s": 1.0, "campaign_wall_s": 40.0,
+             "command_wall_s": 50.0, "aggregate_rtf": 0.4, "process_start_per_task_s": 1.5,
+             "engine_per_task_s": 0.25}
+    rows = campaign.rows({"campaigns": [entry]})
+    assert rows[0][1] == "0.40" and "2 worker(s)" in rows[0][0]
+    assert rows[1][1] == "1.75" and "engine 0.25 s" in rows[1][3]
