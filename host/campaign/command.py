@@ -78,6 +78,11 @@ class Progress:
     sim_time_s: float = 0.0
     run_wall_s: float = 0.0
     task_wall_s: float = 0.0
+    finished_s: float | None = None
+
+    def stop(self) -> None:
+        """Freeze the wall time (the last result is in; the report is not the runs' time)."""
+        self.finished_s = time.monotonic()
 
     def add(self, row: dict[str, Any], result: BenchResult) -> None:
         self.done += 1
@@ -88,7 +93,7 @@ class Progress:
 
     @property
     def elapsed_s(self) -> float:
-        return time.monotonic() - self.started_s
+        return (self.finished_s or time.monotonic()) - self.started_s
 
     @property
     def aggregate_rtf(self) -> float:
@@ -241,20 +246,25 @@ def _run(client: Any, tasks: list[BenchTask], table: ResultTable, by_key: dict[s
                       f"{result.worker or '?'})")
 
         run_tasks(client, tasks, on_result)
+    progress.stop()
 
 
 def _summary_lines(progress: Progress, threads: int, out_dir: Path) -> None:
+    """Wall time, the runs' own time and the overhead per run, split in two: the process start
+    (a task's wall time minus its run's own) and the engine (worker-seconds held minus the
+    tasks' wall times: Dask's scheduling, result transfer, the synced table appends)."""
     runs = max(1, progress.done)
-    overhead_s = (progress.elapsed_s * threads - progress.run_wall_s) / runs
+    start_s = (progress.task_wall_s - progress.run_wall_s) / runs
+    engine_s = (progress.elapsed_s * threads - progress.task_wall_s) / runs
     _echo(f"wall {progress.elapsed_s:.1f} s for {progress.done} runs on {threads} workers; "
-          f"runs' own wall {progress.run_wall_s:.1f} s (tasks {progress.task_wall_s:.1f} s); "
-          f"engine overhead {overhead_s:.2f} s per run; aggregate RTF "
-          f"{progress.aggregate_rtf:.2f}")
+          f"runs' own wall {progress.run_wall_s:.1f} s, tasks' {progress.task_wall_s:.1f} s; "
+          f"overhead per run: process start {start_s:.2f} s + engine {engine_s:.2f} s; "
+          f"aggregate RTF {progress.aggregate_rtf:.2f}")
     (out_dir / "timing.json").write_text(json.dumps({
         "campaign_wall_s": progress.elapsed_s, "runs": progress.done, "workers": threads,
         "sum_run_wall_s": progress.run_wall_s, "sum_task_wall_s": progress.task_wall_s,
         "sum_sim_s": progress.sim_time_s, "aggregate_rtf": progress.aggregate_rtf,
-        "overhead_per_run_s": overhead_s}, indent=2) + "\n")
+        "process_start_per_run_s": start_s, "engine_per_run_s": engine_s}, indent=2) + "\n")
     _echo(f"table: {out_dir / 'results.csv'} (and results.parquet), stats: {out_dir / 'stats.csv'}")
 
 
@@ -279,6 +289,8 @@ def campaign(spec_file: str, scheduler: str | None, workers: int | None, out: Pa
         raise click.UsageError(f"campaign {spec_file}: {error}") from error
     from dualarm_hil.host.campaign.spec import resolve_campaign_path
 
+    if scheduler is not None and workers is not None:
+        _echo("campaign: --workers is for the LocalCluster; the cluster at --scheduler has its own")
     out_dir = _out_dir(out, spec, resume)
     gather = spec.gather_runs if gather_runs is None else gather_runs
     return execute(spec, out_dir, scheduler, workers, gather, resume,

@@ -210,7 +210,15 @@ def plot_violin(rows: Sequence[dict[str, Any]], metrics: Sequence[str], path: Pa
                                    metric)
             data.append(values[np.isfinite(values)])
         positions = [i for i, d in enumerate(data) if d.size]
-        if positions:
+        spread = any(np.ptp(data[i]) > 0 for i in positions)
+        if positions and not spread:  # a violin of one value is a line: say the value
+            drawn = True
+            constants = sorted({float(data[i][0]) for i in positions})
+            ax.text(0.5, 0.5, "every run: " + ", ".join(f"{c:.4g}" for c in constants),
+                    ha="center", va="center", transform=ax.transAxes)
+            ax.set_xlim(-0.5, len(controllers) - 0.5)
+            ax.set_yticks([])
+        elif positions:
             drawn = True
             ax.violinplot([data[i] for i in positions], positions=positions, showmedians=True)
         ax.set_xticks(range(len(controllers)), controllers)
