@@ -58,13 +58,14 @@ import numpy as np
 import numpy.typing as npt
 
 from dualarm_hil.dsp_target.gains import ControllerError, GainSet
+from dualarm_hil.protocol.frames import STRUCTURE_NAMES
 from dualarm_hil.protocol.parameters import JOINTS_PER_ARM
 
 F32 = np.float32
 FloatArray = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
 
-STRUCTURES = ("decentralized", "full")
+STRUCTURES = STRUCTURE_NAMES
 #: Gain order in the stacked arrays: P_A, P_B, P_C, P_P, P_V.
 GAIN_NAMES = ("A", "B", "C", "P", "V")
 

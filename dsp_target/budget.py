@@ -68,6 +68,7 @@ from cantools.database.can import Message, Signal
 from dualarm_hil.dsp_target.gains import GainSet
 from dualarm_hil.dsp_target.rne import rne_ops_per_arm
 from dualarm_hil.protocol.database import message as dbc_message
+from dualarm_hil.protocol.frames import CONTROLLER_NAMES, DRIVE_MODE_NAMES, STRUCTURE_NAMES
 from dualarm_hil.protocol.parameters import (
     DRIVE_BUS_VOLTAGE_V,
     DSP_CYCLE_S,
@@ -379,11 +380,11 @@ class Tally:
 # =========================================================================== reference
 #: Controllers costed; the scalar reference performs all but computed torque, whose RNE is
 #: counted in closed form (:func:`computed_torque_law_ops`).
-KINDS = ("adaptive", "pid", "pid-ff", "computed-torque")
+KINDS = CONTROLLER_NAMES
 REFERENCE_KINDS = ("adaptive", "pid", "pid-ff")
 LEAKAGES = ("none", "sigma", "e")
-STRUCTURES = ("decentralized", "full")
-DRIVE_MODES = ("current", "pwm")
+STRUCTURES = STRUCTURE_NAMES
+DRIVE_MODES = DRIVE_MODE_NAMES
 #: Gains in the law's order: P_A, P_B, P_C, P_P, P_V (signals q̈_r, q̇_r, q_r, E, Ė).
 N_GAINS = 5
 

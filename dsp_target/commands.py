@@ -13,13 +13,12 @@ import click
 
 from dualarm_hil.dsp_target.budget import (
     C80_COSTS,
-    DRIVE_MODES,
     BudgetError,
     CycleCount,
     DspClock,
     cycles_per_tick,
 )
-from dualarm_hil.protocol import codec
+from dualarm_hil.protocol.frames import CONTROLLER_NAMES, DRIVE_MODE_NAMES, STRUCTURE_NAMES
 from dualarm_hil.protocol.parameters import DSP_CYCLE_S, JOINTS_PER_ARM, SAMPLING_PERIOD_S
 
 if TYPE_CHECKING:
@@ -92,7 +91,7 @@ def _print_table(rows: list[dict[str, object]], period_s: float, clock: DspClock
               help="Control period (s): the budget.")
 @click.option("--clock-ns", type=float, default=DSP_CYCLE_S * 1e9, show_default=True,
               help="DSP instruction cycle (ns).")
-@click.option("--drive", "drive_mode", type=click.Choice(DRIVE_MODES), default="current",
+@click.option("--drive", "drive_mode", type=click.Choice(DRIVE_MODE_NAMES), default="current",
               show_default=True, help="Output stage: current drive or PWM duty.")
 @click.option("--max-share", type=float, default=1.0, show_default=True,
               help="Share of the period the tick may use (0..1].")
@@ -124,8 +123,8 @@ def budget(
 
 
 # --------------------------------------------------------------------------- target
-STRUCTURES = ("decentralized", "full")
-CONTROLLER_KINDS = tuple(codec.CONTROLLER_KINDS)
+#: Exit code after SIGINT (Ctrl-C), as ``run``; SIGTERM (the host stopping it) exits 0.
+EXIT_INTERRUPTED = 130
 
 
 class _StopFlag:
@@ -145,13 +144,13 @@ class _StopFlag:
 @click.option("--bus", "bus_spec", default="auto", show_default=True,
               help="Bus spec: interface[:channel][,fd=1,bitrate=..,dbitrate=..] "
                    "(auto, uvcan, socketcan or another python-can interface).")
-@click.option("--controller", "kind", type=click.Choice(CONTROLLER_KINDS), default="adaptive",
+@click.option("--controller", "kind", type=click.Choice(CONTROLLER_NAMES), default="adaptive",
               show_default=True, help="Controller built at start (an ARM frame may switch it).")
 @click.option("--gains", default=None,
               help="Gain set name (paper, tuned) or TOML file; default per controller.")
-@click.option("--structure", type=click.Choice(STRUCTURES), default="decentralized",
+@click.option("--structure", type=click.Choice(STRUCTURE_NAMES), default="decentralized",
               show_default=True, help="Adaptive gains: diagonal or one 4x4 block per arm.")
-@click.option("--drive", "drive_mode", type=click.Choice(DRIVE_MODES), default="current",
+@click.option("--drive", "drive_mode", type=click.Choice(DRIVE_MODE_NAMES), default="current",
               show_default=True, help="Drive command at start (an ARM frame may switch it).")
 @click.option("--period", "period_s", type=float, default=SAMPLING_PERIOD_S, show_default=True,
               help="Control period Ts (s): integration step and cycle budget.")
@@ -168,7 +167,8 @@ class _StopFlag:
               help="DSP instruction cycle (ns).")
 @click.option("--heartbeat-s", "heartbeat_period_s", type=float, default=0.1, show_default=True,
               help="HEARTBEAT_TARGET interval (s); 0 = none.")
-@click.option("--realtime-priority", type=click.IntRange(0, 99), default=0, show_default=True,
+@click.option("--realtime", "realtime_priority", type=click.IntRange(0, 99), default=0,
+              show_default=True,
               help="SCHED_FIFO priority of the loop where permitted (0: normal scheduling).")
 @click.option("--cpus", default="", help="CPUs the loop may run on, e.g. 1 or 0,1 (default: any).")
 @click.option("--wake-before-sync-us", type=click.FloatRange(0.0, 1e6), default=0.0,
@@ -179,7 +179,7 @@ def target(
     period_s: float, sync_timeout_periods: int, sync_timeout_min_s: float,
     hold_compute: bool, max_share: float, clock_ns: float, heartbeat_period_s: float,
     realtime_priority: int, cpus: str, wake_before_sync_us: float,
-) -> None:
+) -> int:
     """Run the DSP target: block on the bus, answer each SYNC with COMMAND and STATUS."""
     from dualarm_hil.dsp_target.controller import make_controller
     from dualarm_hil.dsp_target.gains import ControllerError
@@ -213,9 +213,9 @@ def target(
     runner = Target(bus, controller, config, make_controller=build)
     click.echo(
         f"dualarm-hil target: ready on {spec} ({kind}/{structure}, {drive_mode} drive, "
-        f"period {period_s * 1e3:g} ms, SYNC timeout {config.sync_timeout_s:g} s)"
+        f"period {period_s * 1e3:g} ms, SYNC timeout {config.sync_timeout_s:g} s)", err=True,
     )
-    sys.stdout.flush()
+    sys.stderr.flush()
     try:
         runner.run(stop)
     finally:
@@ -229,3 +229,4 @@ def target(
         f"{stats.overruns} overruns)",
         err=True,
     )
+    return EXIT_INTERRUPTED if stop.reason == signal.SIGINT.name else 0

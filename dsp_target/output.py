@@ -25,6 +25,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from dualarm_hil.protocol.frames import DRIVE_MODE_ALIASES, DRIVE_MODE_NAMES
 from dualarm_hil.protocol.parameters import (
     DRIVE_BUS_VOLTAGE_V,
     drive_current_limit_a,
@@ -36,9 +37,7 @@ F32 = np.float32
 FloatArray = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
 
-DRIVE_MODES = ("current", "pwm")
-#: Aliases accepted for a drive mode (the run configuration calls the current drive "ideal").
-DRIVE_MODE_ALIASES = {"ideal": "current"}
+DRIVE_MODES = DRIVE_MODE_NAMES
 
 def normalize_drive_mode(drive_mode: str) -> str:
     """``current`` or ``pwm`` (``ideal`` is taken as ``current``); anything else is refused."""

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, ClassVar, Protocol
 if TYPE_CHECKING:
     import can
 
-    from dualarm_hil.host.faults import Fault
+    from dualarm_hil.host.faults import Babble
     from dualarm_hil.host.hostloop import TickRecord
     from dualarm_hil.host.linktiming import LinkTiming
     from dualarm_hil.host.target_proc import Babbler
@@ -72,6 +72,8 @@ class Clock(Protocol):
     overruns: int  # periods the host began more than one period after their time
     #: Frames sent to a stopped (SIGSTOP) target are lost rather than buffered.
     drops_frames_to_stalled_target: ClassVar[bool]
+    #: A configured start time (``start_unix_s``) is used rather than the time now.
+    keeps_given_start: ClassVar[bool]
 
     def target_options(self) -> list[str]:
         """Extra ``dualarm-hil target`` options this clock needs."""
@@ -88,7 +90,7 @@ class Clock(Protocol):
     def begin_period(self, tick: int) -> None:
         """Wall: wait for t_k. Virtual: nothing."""
 
-    def host_frame_ends_s(self, babblers: Sequence[Fault], t_k_s: float) -> list[float]:
+    def host_frame_ends_s(self, babblers: Sequence[Babble], t_k_s: float) -> list[float]:
         """Due time of SENSOR, REF_A, REF_B, SYNC from t_k (end of each on the bus)."""
 
     def before_replies(self, host: Exchange, t_k_s: float) -> int:
@@ -122,6 +124,8 @@ class VirtualClock:
     overruns: int = 0  # lock-step never runs behind a schedule
     # A frozen DSP reads nothing; buffered frames would be answered out of lock-step.
     drops_frames_to_stalled_target: ClassVar[bool] = True
+    # A given start time is kept: the same seed and start give the same bus-log stamps.
+    keeps_given_start: ClassVar[bool] = True
 
     def target_options(self) -> list[str]:
         return ["--sync-timeout-s", repr(VIRTUAL_TARGET_SYNC_TIMEOUT_S)]
@@ -138,7 +142,7 @@ class VirtualClock:
     def begin_period(self, tick: int) -> None:
         return None
 
-    def host_frame_ends_s(self, babblers: Sequence[Fault], t_k_s: float) -> list[float]:
+    def host_frame_ends_s(self, babblers: Sequence[Babble], t_k_s: float) -> list[float]:
         return self.timing.host_frame_ends_s(babblers, t_k_s)
 
     def before_replies(self, host: Exchange, t_k_s: float) -> int:
@@ -164,7 +168,7 @@ class VirtualClock:
                 host.receive_modelled(msg, tick, record, self)
 
     def command_arrival_s(self, sync_end_s: float, compute_s: float,
-                          babblers: Sequence[Fault]) -> float:
+                          babblers: Sequence[Babble]) -> float:
         """Modelled arrival (simulated s) of the COMMAND answering a SYNC."""
         return self.timing.command_end_s(sync_end_s + compute_s, babblers)
 
@@ -204,6 +208,8 @@ class WallClock:
     start_unix_s: float = 0.0  # the run's start, recorded; stamps are real time
     # The bus buffers frames for a stopped process; it reads them when it resumes.
     drops_frames_to_stalled_target: ClassVar[bool] = False
+    # Stamps are real times: the run starts now.
+    keeps_given_start: ClassVar[bool] = False
 
     @property
     def period_s(self) -> float:
@@ -244,7 +250,7 @@ class WallClock:
         """Simulated time now: wall time since t0."""
         return time.perf_counter() - self._t0
 
-    def host_frame_ends_s(self, babblers: Sequence[Fault], t_k_s: float) -> list[float]:
+    def host_frame_ends_s(self, babblers: Sequence[Babble], t_k_s: float) -> list[float]:
         return [0.0] * self.frame_count
 
     def before_replies(self, host: Exchange, t_k_s: float) -> int:

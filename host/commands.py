@@ -17,6 +17,7 @@ from typing import Any
 import click
 import numpy as np
 
+from dualarm_hil.host.payload import PayloadType
 from dualarm_hil.host.urdf import ARM_NAMES, JOINT_AXES_XYZ, joint_name, link_inertia, urdf_text
 from dualarm_hil.protocol.parameters import (
     GRAVITY_M_S2,
@@ -36,33 +37,6 @@ from dualarm_hil.protocol.parameters import (
 #: needed: importing pybullet prints a banner on stderr, which would make a usage
 #: error two lines long.
 DEFAULT_UNCERTAINTY = 1.0 + INERTIA_UNCERTAINTY
-
-
-class PayloadType(click.ParamType):
-    """A payload in kg: one value for both arms, or ``LEFT,RIGHT``."""
-
-    name = "KG|LEFT,RIGHT"
-
-    def convert(
-        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
-    ) -> tuple[float, float]:
-        if isinstance(value, tuple):
-            return value
-        parts = str(value).split(",")
-        try:
-            masses = [float(part) for part in parts]
-        except ValueError:
-            masses = []
-        if len(masses) == 1:
-            masses *= 2
-        if len(masses) != 2 or not all(math.isfinite(m) and m >= 0 for m in masses):
-            self.fail(
-                "payload must be a number >= 0 kg (one for both arms, or LEFT,RIGHT), "
-                f"got {value!r}",
-                param,
-                ctx,
-            )
-        return masses[0], masses[1]
 
 
 class FactorType(click.ParamType):

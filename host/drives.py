@@ -28,6 +28,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from dualarm_hil.protocol.frames import DRIVE_MODE_ALIASES, DRIVE_MODE_NAMES
 from dualarm_hil.protocol.parameters import (
     DRIVE_BUS_VOLTAGE_V,
     DRIVE_PWM_BITS,
@@ -233,7 +234,7 @@ class PwmVoltageDrive:
         return JOINT_TORQUE_PER_A * self._current_a
 
 
-DRIVE_MODES = ("ideal", "current", "pwm")
+DRIVE_MODES = (*DRIVE_MODE_NAMES, *DRIVE_MODE_ALIASES)
 
 
 def make_drive(mode: str, **overrides: Any) -> Drive:

@@ -41,7 +41,7 @@ from dualarm_hil.host.actuation import Brakes, CommandSchedule, PendingCommand, 
 from dualarm_hil.host.buslog import BusLog
 from dualarm_hil.host.clocks import Clock, VirtualClock
 from dualarm_hil.host.drives import REDUCTION, Drive
-from dualarm_hil.host.faults import Action, FaultInjector
+from dualarm_hil.host.faults import Action, Babble, FaultInjector
 from dualarm_hil.host.rundir import ErrorStats
 from dualarm_hil.host.telemetry import TelemetryWriter
 from dualarm_hil.host.trajectories import Reference, Trajectory, smoothstep
@@ -157,7 +157,7 @@ class FaultLayer:
 
     injector: FaultInjector = field(default_factory=lambda: FaultInjector([]))
     target: TargetControl | None = None
-    babbler: Callable[[Any, bool], None] | None = None
+    babbler: Callable[[Babble, bool], None] | None = None
 
 
 @dataclass
@@ -474,7 +474,7 @@ class Host:
     def _note_status(self, status: StatusFrame) -> None:
         self.counters.dsp_cycles_max = max(self.counters.dsp_cycles_max, status.dsp_cycles)
         self.counters.target_state = int(status.state)
-        self.counters.target_rejects = dict(status.rejects._asdict())
+        self.counters.target_rejects = status.rejects.as_dict()
         self._last_status_state = status.state
 
     # ------------------------------------------------------------------ period
@@ -596,35 +596,30 @@ class Host:
 
     # ------------------------------------------------------------------ faults
     def _apply_action(self, action: Action) -> None:
-        fault, start = action.fault, action.event == "start"
-        if action.kind == "stall" and self.target is not None:
-            (self.target.pause if start else self.target.resume)()
-            self._paused = start
-        elif action.kind == "crash" and self.target is not None:
-            if start:
-                self.target.kill()
-            elif action.event == "restart":
-                self.target.restart()
-                self.guards.reset()  # the new process counts its heartbeats from 0 again
-        elif action.kind == "sensor":
-            self._sensor_fault(fault.params, start)
-        elif action.kind == "payload" and start:
-            arms = {"left": (0,), "right": (1,), "both": (0, 1)}[fault.params.get("arm", "both")]
-            for arm in arms:
-                self.plant.attach_payload(arm, fault.params["mass_kg"])
-        elif action.kind == "babble" and self.babbler is not None:
-            self.babbler(fault, start)
+        action.fault.act(self, action.event)
 
-    def _sensor_fault(self, params: dict[str, Any], start: bool) -> None:
-        mode = params["mode"]
-        if mode == "noise":
-            self.resolvers.noise_counts_std = params["std_counts"] if start else 0.0
-        elif mode == "stuck":
-            (self.resolvers.stick if start else self.resolvers.unstick)(params["joint"])
-        else:
-            offsets = self.resolvers.offset_counts
-            offsets[params["joint"]] += params["counts"] if start else -params["counts"]
-            self.resolvers.offset_counts = offsets
+    def stall_target(self, stalled: bool) -> None:
+        """Freeze (SIGSTOP) or resume the target process (stall fault)."""
+        if self.target is None:
+            return
+        (self.target.pause if stalled else self.target.resume)()
+        self._paused = stalled
+
+    def crash_target(self) -> None:
+        """Kill the target process (crash fault)."""
+        if self.target is not None:
+            self.target.kill()
+
+    def restart_target(self) -> None:
+        """Start a fresh target process (crash fault with restart)."""
+        if self.target is not None:
+            self.target.restart()
+            self.guards.reset()  # the new process counts its heartbeats from 0 again
+
+    def babble(self, fault: Babble, start: bool) -> None:
+        """Start or stop a babbling node where the clock needs one (babble fault)."""
+        if self.babbler is not None:
+            self.babbler(fault, start)
 
     # ------------------------------------------------------------------ telemetry
     def _write_telemetry(self, tick: int, t_k: float, state: Any, counts: NDArray[np.int64],

@@ -14,11 +14,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from dualarm_hil.host.config import ConfigError
 from dualarm_hil.protocol import codec
 from dualarm_hil.protocol.bus import BusSpec
 from dualarm_hil.protocol.database import load_database
-from dualarm_hil.protocol.errors import ConfigError as ProtocolConfigError
+from dualarm_hil.protocol.errors import ConfigError
 from dualarm_hil.protocol.timing import (
     INTERMISSION_BITS,
     BusConfig,
@@ -28,11 +27,7 @@ from dualarm_hil.protocol.timing import (
 )
 
 if TYPE_CHECKING:
-    from dualarm_hil.host.faults import Fault
-
-#: Default babble frame: ID 0x001 (above every frame of ours), 64 bytes.
-BABBLE_ID = 0x001
-BABBLE_LEN = 64
+    from dualarm_hil.host.faults import Babble
 
 
 def _length(name: str) -> int:
@@ -58,7 +53,7 @@ class LinkTiming:
     description: str
     config: BusConfig = field(repr=False, default_factory=BusConfig)
 
-    def host_frame_ends_s(self, babblers: Sequence[Fault], t_k_s: float) -> list[float]:
+    def host_frame_ends_s(self, babblers: Sequence[Babble], t_k_s: float) -> list[float]:
         """Ends of SENSOR, REF_A, REF_B, SYNC from t_k, delayed by babbling nodes."""
         if not babblers:
             return self.frame_ends_s
@@ -73,7 +68,7 @@ class LinkTiming:
                                self.config))[0]
         return [t.end_s - t_k_s for t in data] + [sync.end_s - t_k_s]
 
-    def command_end_s(self, queued_s: float, babblers: Sequence[Fault]) -> float:
+    def command_end_s(self, queued_s: float, babblers: Sequence[Babble]) -> float:
         """End of COMMAND on the bus when COMMAND and STATUS are queued at ``queued_s``."""
         if not babblers:
             return queued_s + self.command_wire_s
@@ -83,10 +78,9 @@ class LinkTiming:
                            (queued_s, codec.STATUS_ID, _length("STATUS"))], self.config)
         return next(t.end_s for t in reply if t.can_id == codec.COMMAND_ID)
 
-    def babble_load(self, babblers: Sequence[Fault]) -> float:
+    def babble_load(self, babblers: Sequence[Babble]) -> float:
         """Share of the bus the babbling nodes take (may exceed 1: the bus saturates)."""
-        return sum(f.params["rate_hz"] * self.config.frame_time_s(
-            f.params.get("len", BABBLE_LEN), f.params.get("id", BABBLE_ID)) for f in babblers)
+        return sum(f.rate_hz * self.config.frame_time_s(f.length, f.can_id) for f in babblers)
 
 
 _OUR_IDS = frozenset({codec.SENSOR_ID, codec.REFERENCE_A_ID, codec.REFERENCE_B_ID,
@@ -97,17 +91,15 @@ def _ours(transmissions: list[Transmission]) -> list[Transmission]:
     return [t for t in transmissions if t.can_id in _OUR_IDS]
 
 
-def _babble(babblers: Sequence[Fault], start_s: float, end_s: float) -> list[
+def _babble(babblers: Sequence[Babble], start_s: float, end_s: float) -> list[
         tuple[float, int, int]]:
     """Babble frames queued in [start, end): every 1/rate s from t = 0."""
     frames = []
     for fault in babblers:
-        rate = fault.params["rate_hz"]
+        rate = fault.rate_hz
         first = max(math.ceil(start_s * rate), math.ceil(fault.start_s * rate))
         last = math.floor(min(end_s, fault.end_s) * rate)
-        can_id = fault.params.get("id", BABBLE_ID)
-        length = fault.params.get("len", BABBLE_LEN)
-        frames += [(n / rate, can_id, length) for n in range(first, last + 1)]
+        frames += [(n / rate, fault.can_id, fault.length) for n in range(first, last + 1)]
     return frames
 
 
@@ -122,7 +114,7 @@ def link_timing(spec: BusSpec, period_s: float) -> LinkTiming:
     try:
         config = bus_config(spec, period_s)
         load = check_feasible(config)
-    except ProtocolConfigError as error:
+    except ConfigError as error:
         raise ConfigError(f"bus: {error}") from error
     data = arbitrate([(0.0, codec.SENSOR_ID, _length("SENSOR")),
                       (0.0, codec.REFERENCE_A_ID, _length("REFERENCE_A")),

@@ -229,7 +229,7 @@ def plot_errors(telemetry: Telemetry, path: Path, title: str,
     return _finish(fig, axes, path, windows, handles)
 
 
-def plot_drive(telemetry: Telemetry, path: Path, title: str, drive: str = "ideal",
+def plot_drive(telemetry: Telemetry, path: Path, title: str, drive: str = "current",
                windows: Windows | None = None) -> Path:
     """Commands and currents against the limits (left arm | right arm), then latency."""
     windows = windows or Windows()
@@ -299,7 +299,7 @@ def plot_run(run_dir: Path, title: str | None = None) -> list[Path]:
     return [
         plot_tracking(telemetry, run_dir / "tracking.png", name, windows),
         plot_errors(telemetry, run_dir / "errors.png", name, windows),
-        plot_drive(telemetry, run_dir / "drive.png", name, str(config.get("drive", "ideal")),
+        plot_drive(telemetry, run_dir / "drive.png", name, str(config.get("drive", "current")),
                    windows),
     ]
 

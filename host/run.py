@@ -21,9 +21,9 @@ from typing import Any
 import click
 import numpy as np
 
-from dualarm_hil.host.clocks import Clock, make_clock
+from dualarm_hil.host.clocks import CLOCKS, Clock, make_clock
 from dualarm_hil.host.config import ConfigError, RunConfig
-from dualarm_hil.host.faults import FaultInjector, parse_faults
+from dualarm_hil.host.faults import Babble, FaultInjector
 from dualarm_hil.host.hostloop import (
     ControlPlan,
     FaultLayer,
@@ -38,15 +38,14 @@ from dualarm_hil.host.logformats import bus_log_file_name, open_bus_log
 from dualarm_hil.host.rundir import new_run_dir, write_summary
 from dualarm_hil.host.target_proc import Babbler, ManagedTarget
 from dualarm_hil.host.telemetry import TelemetryWriter
-from dualarm_hil.protocol import codec
 from dualarm_hil.protocol.bus import BusSpec, open_bus
-from dualarm_hil.protocol.codec import DriveMode
+from dualarm_hil.protocol.codec import controller_named, drive_mode_named
 from dualarm_hil.protocol.parameters import DSP_CYCLE_S, N_JOINTS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_TARGET = 0, 1, 2, 3
 
-DRIVE_MODES = {"ideal": DriveMode.CURRENT, "pwm": DriveMode.PWM}
-CONTROLLERS: dict[str, codec.Controller] = codec.CONTROLLER_KINDS
+#: Keys of the run configuration that the target is started with (same option names).
+TARGET_KEYS = ("controller", "structure", "drive", "period_s")
 
 
 @dataclass
@@ -86,15 +85,9 @@ def parse_bus(config: RunConfig) -> BusSpec:
 
 def target_options(config: RunConfig, spec: BusSpec, clock: Clock) -> list[str]:
     """Command-line options of ``dualarm-hil target`` for this run."""
-    options = ["--bus", spec.to_text(), "--controller", config.controller,
-               "--structure", config.structure,
-               "--drive", "current" if config.drive == "ideal" else "pwm",
-               "--period", repr(config.period_s)]
-    if config.gains:
-        options += ["--gains", config.gains]
-    if config.realtime_priority:
-        options += ["--realtime-priority", str(config.realtime_priority)]
-    return options + clock.target_options()
+    keys = [*TARGET_KEYS, *(["gains"] if config.gains else []),
+            *(["realtime_priority"] if config.realtime_priority else [])]
+    return ["--bus", spec.to_text(), *config.to_argv(keys), *clock.target_options()]
 
 
 def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
@@ -110,19 +103,20 @@ def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
     plant = task.make_plant(PlantConfig(
         period_s=config.period_s, substeps=config.substeps,
         uncertainty_factor=1.0 + config.uncertainty,
-        payload_kg=(config.payload_kg[0], config.payload_kg[1]), gui=gui,
+        payload_kg=config.payload_kg, gui=gui,
     ), run_dir)
     plant.reset(seed=config.seed)
     machine = Machine(plant, make_drive(config.drive), Resolvers(seed=config.seed))
     plan = ControlPlan(
         trajectory=task.make_trajectory(), period_s=config.period_s,
-        controller=CONTROLLERS[config.controller], drive_mode=DRIVE_MODES[config.drive],
+        controller=controller_named(config.controller),
+        drive_mode=drive_mode_named(config.drive),
         watchdog_periods=config.watchdog_periods,
         recovery=Recovery(config.recover, config.recover_reset_adaptation, config.reentry_s,
                           config.rearm_interval_periods),
         scored_from_s=task.settle_s,
     )
-    faults = FaultLayer(FaultInjector(parse_faults(config.faults), seed=config.seed),
+    faults = FaultLayer(FaultInjector(config.faults, seed=config.seed),
                         target=target, babbler=babbler)
     recorder = Recorder(TelemetryWriter(run_dir / "telemetry.csv"),
                         open_bus_log(run_dir, config.bus_log, channel, config.start_unix_s))
@@ -150,7 +144,7 @@ def summarize(config: RunConfig, host: Host | None, model: LinkTiming, wall_time
         "drive": config.drive,
         "trajectory": config.trajectory,
         "settle_s": _settle_s(config),
-        "payload_kg": config.payload_kg,
+        "payload_kg": list(config.payload_kg),
         "uncertainty": config.uncertainty,
         "seed": config.seed,
         "start_unix_s": config.start_unix_s,
@@ -190,12 +184,12 @@ def summarize(config: RunConfig, host: Host | None, model: LinkTiming, wall_time
         safe_state_events=host.safe_events,
         recovered=any(e["event"] == "recovered" for e in host.safe_events),
         in_safe_state_at_end=host.in_safe_state,
-        faults=config.faults,
+        faults=config.fault_specs,
         fault_events=host.faults.events,
         fault_counts={**dict(host.faults.counts),
                       "stall_dropped_frames": counters.stall_dropped_frames},
         babble_load_max=max((model.babble_load([f]) for f in host.faults.faults
-                             if f.kind == "babble"), default=0.0),
+                             if isinstance(f, Babble)), default=0.0),
         commands_discarded_stale=host.schedule.discarded_stale,
         clock_overruns=host.clock.overruns,
     )
@@ -220,9 +214,9 @@ def _progress(ticks: int, enabled: bool, status: Callable[[], str]) -> Any:
 
 
 def with_start_time(config: RunConfig) -> RunConfig:
-    """The configuration with the run's wall-clock start (kept if given, virtual clock only:
-    the same seed and start then give the same bus-log stamps)."""
-    if config.start_unix_s and config.clock == "virtual":
+    """The configuration with the run's wall-clock start (kept if given and the clock keeps
+    it: the virtual clock, whose bus-log stamps then repeat for the same seed and start)."""
+    if config.start_unix_s and CLOCKS[config.clock].keeps_given_start:
         return config
     return dataclasses.replace(config, start_unix_s=round(time.time(), 6))
 

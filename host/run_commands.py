@@ -8,31 +8,41 @@ from pathlib import Path
 from typing import Any
 
 import click
+from click.shell_completion import CompletionItem
 
 from dualarm_hil.host.config import (
-    CLOCKS,
-    CONTROLLERS,
-    DRIVES,
-    STRUCTURES,
+    CLOCK_NAMES,
+    CONTROLLER_NAMES,
+    DRIVE_MODE_NAMES,
+    STRUCTURE_NAMES,
     ConfigError,
-    RunConfig,
-    load_scenario,
+    build_config,
+    list_scenarios,
 )
-from dualarm_hil.host.config import config_from_mapping as _apply
+from dualarm_hil.host.payload import PayloadType
 
 DEFAULT_SCENARIO = "paper-joint-4kg"
+
+
+def complete_scenario(ctx: click.Context, param: click.Parameter,
+                      incomplete: str) -> list[CompletionItem]:
+    """Shell completion of ``--scenario``: the shipped scenario names."""
+    return [CompletionItem(name) for name in list_scenarios() if name.startswith(incomplete)]
 
 
 def _run_options(command: Any) -> Any:
     """The options shared by ``run`` and ``host`` (command-line values override the scenario)."""
     options = [
         click.option("--scenario", default=DEFAULT_SCENARIO, show_default=True,
+                     shell_complete=complete_scenario,
                      help="Scenario name (scenarios/NAME.toml) or a TOML file."),
-        click.option("--controller", type=click.Choice(CONTROLLERS), help="Control law."),
-        click.option("--structure", type=click.Choice(STRUCTURES), help="Adaptive gain structure."),
+        click.option("--controller", type=click.Choice(CONTROLLER_NAMES), help="Control law."),
+        click.option("--structure", type=click.Choice(STRUCTURE_NAMES),
+                     help="Adaptive gain structure."),
         click.option("--gains", help="Gain set name (paper, tuned, pid) or TOML file."),
-        click.option("--payload", "payload_kg", type=float,
-                     help="Payload at each end effector, kg (>= 0)."),
+        click.option("--payload", "payload_kg", metavar=PayloadType.name,
+                     help="Payload at the end effectors, kg: one value for both arms or "
+                          "LEFT,RIGHT (checked with the scenario's values)."),
         click.option("--uncertainty", type=float,
                      help="Plant inertia scale - 1, e.g. 0.06 for the paper's +6 %."),
         click.option("--trajectory", help="Command-generator trajectory (C, D, b-shape, ...)."),
@@ -42,8 +52,10 @@ def _run_options(command: Any) -> Any:
                      help="Hold of the start pose before the trajectory, s (scenario default "
                           "0.5; 0 starts the trajectory at t = 0)."),
         click.option("--period", "period_s", type=float, help="Control period Ts, s."),
-        click.option("--drive", type=click.Choice(DRIVES), help="Drive model."),
-        click.option("--clock", type=click.Choice(CLOCKS), help="virtual (lock-step) or wall."),
+        click.option("--drive", type=click.Choice(DRIVE_MODE_NAMES),
+                     help="Drive: current (ideal current drive) or pwm (PWM voltage drive)."),
+        click.option("--clock", type=click.Choice(CLOCK_NAMES),
+                     help="virtual (lock-step) or wall."),
         click.option("--seed", type=int, help="Seed of every random source."),
         click.option("--bus", help="Bus spec: auto, uvcan:CHANNEL, socketcan:vcan0, ..."),
         click.option("--fault", "extra_faults", multiple=True, metavar="SPEC",
@@ -74,23 +86,6 @@ def _run_options(command: Any) -> Any:
     for option in reversed(options):
         command = option(command)
     return command
-
-
-def build_config(scenario: str, overrides: dict[str, Any]) -> RunConfig:
-    """The scenario with the command-line values applied; ConfigError on a bad value."""
-    from dualarm_hil.host.trajectories import TRAJECTORIES
-
-    config = load_scenario(scenario)
-    extra_faults = list(overrides.pop("extra_faults", ()) or ())
-    given = {k: v for k, v in overrides.items() if v is not None}
-    if extra_faults:
-        given["faults"] = [*config.faults, *extra_faults]
-    config = _apply(given, config).validate()
-    if config.trajectory not in TRAJECTORIES:
-        raise ConfigError(
-            f"trajectory: {config.trajectory!r} is not one of {', '.join(sorted(TRAJECTORIES))}"
-        )
-    return config
 
 
 def _execute(scenario: str, out: Path | None, plot: bool, as_json: bool,

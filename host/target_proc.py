@@ -14,7 +14,10 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from dualarm_hil.host.faults import Babble
 
 PR_SET_PDEATHSIG = 1
 
@@ -135,12 +138,12 @@ class Babbler:
         self.bus_spec = bus_spec
         self.processes: dict[str, subprocess.Popen[bytes]] = {}
 
-    def __call__(self, fault: Any, start: bool) -> None:
+    def __call__(self, fault: Babble, start: bool) -> None:
         if start:
             self.processes[fault.spec] = subprocess.Popen(
                 [sys.executable, "-m", "dualarm_hil.host.babbler", "--bus", self.bus_spec,
-                 "--rate", repr(fault.params["rate_hz"]),
-                 "--id", str(fault.params.get("id", 1)), "--len", str(fault.params.get("len", 64))],
+                 "--rate", repr(fault.rate_hz), "--id", str(fault.can_id),
+                 "--len", str(fault.length)],
                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                 preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
             )

@@ -13,7 +13,7 @@ Hierarchy (every class has a ``kind``, the name of its reject counter)::
     │   ├── RepeatedError          "repeated" same tick / alive counter again
     │   └── MissingError           "missing"  expected for a tick, never arrived
     ├── LayoutError                the DBC has a layout the fast codec cannot compile
-    └── ConfigError (ValueError)   a bad bus / schedule configuration
+    └── ConfigError (ValueError)   a bad configuration value (bus, schedule, scenario, CLI)
         └── InfeasibleScheduleError  the per-period frames do not fit the period
 
 Decoding raises; the caller catches :class:`ProtocolError`, counts it with
@@ -22,6 +22,7 @@ Decoding raises; the caller catches :class:`ProtocolError`, counts it with
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, fields
 from typing import ClassVar
 
@@ -96,7 +97,8 @@ class LayoutError(ProtocolError):
 
 
 class ConfigError(ProtocolError, ValueError):
-    """A bus or schedule configuration value outside its allowed values."""
+    """A configuration value outside its allowed values (bus, schedule, scenario file or
+    command line); the one-line message starts with the key."""
 
     kind = "config"
 
@@ -111,8 +113,9 @@ class InfeasibleScheduleError(ConfigError):
 class RejectCounters:
     """Rejected frames, counted by kind (the ``kind`` of the error that rejected them).
 
-    A process increments it with :meth:`count`; STATUS carries the first seven
-    counters (saturated at 65535) through :meth:`status_counts`.
+    A process increments it with :meth:`count`; STATUS carries the seven counters
+    (saturated at 65535) through :meth:`status_counts` (also its iteration order), and
+    a decoded STATUS holds them as a ``RejectCounters`` again.
     """
 
     crc: int = 0
@@ -147,6 +150,10 @@ class RejectCounters:
     def as_dict(self) -> dict[str, int]:
         """Counters by kind, e.g. for ``summary.json``."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def __iter__(self) -> Iterator[int]:
+        """The STATUS counts (so a decoded STATUS encodes again)."""
+        return iter(self.status_counts())
 
     def status_counts(self) -> tuple[int, ...]:
         """The counters in STATUS order, each saturated at 65535 (16-bit fields)."""

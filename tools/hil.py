@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dualarm_hil.host.config import config_argv, key_of
 from dualarm_hil.host.telemetry import Telemetry
 
 _counter = itertools.count()
@@ -73,27 +74,22 @@ class HilRun:
         return np.sqrt(np.mean(error**2, axis=0))
 
 
-def _flag(name: str, value: Any) -> list[str]:
-    option = "--" + name.replace("_", "-")
-    if isinstance(value, bool):
-        return [option if value else "--no-" + name.replace("_", "-")]
-    return [option, str(value)]
-
-
 def run_scenario(scenario: str = "paper-joint-4kg", *, out: Path | None = None,
                  faults: Iterable[str] = (), bus: str | None = None, plot: bool = False,
                  timeout_s: float = 900.0, **options: Any) -> HilRun:
-    """Run ``dualarm-hil run`` with ``options`` (``duration=2`` → ``--duration 2``,
-    ``recover=True`` → ``--recover``) and return its results."""
+    """Run ``dualarm-hil run`` with ``options`` and return its results.
+
+    ``options`` are run-configuration keys or their option names (``duration=2`` or
+    ``duration_s=2`` → ``--duration 2.0``, ``recover=True`` → ``--recover``,
+    ``payload=(4, 6)`` → ``--payload 4.0,6.0``), serialized by
+    :func:`host.config.config_argv`."""
     if out is None:
         out = Path("runs") / f"hil-{uuid.uuid4().hex[:8]}"
     channel = bus or f"uvcan:hil{uuid.uuid4().hex[:10]}"
     args = [sys.executable, "-m", "dualarm_hil", "run", "--scenario", scenario, "--bus", channel,
             "--out", str(out), "--json", "--plot" if plot else "--no-plot"]
-    for spec in faults:
-        args += ["--fault", spec]
-    for name, value in options.items():
-        args += _flag(name, value)
+    args += config_argv({"faults": list(faults),
+                         **{key_of(name): value for name, value in options.items()}})
     done = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s,
                           stdin=subprocess.DEVNULL)
     summary_path = out / "summary.json"

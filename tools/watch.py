@@ -119,7 +119,7 @@ class BusView:
             self._command(frame, arrival_s)
         elif isinstance(frame, StatusFrame):
             self.target_state, self.dsp_cycles = frame.state, frame.dsp_cycles
-            self.target_rejects = {k: int(v) for k, v in frame.rejects._asdict().items()}
+            self.target_rejects = {k: int(v) for k, v in frame.rejects.as_dict().items()}
         elif isinstance(frame, HeartbeatFrame) and frame.node == codec.NodeId.TARGET:
             self.target_state = frame.state
 

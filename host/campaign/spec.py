@@ -34,6 +34,7 @@ and repetition) by which the result table is deduplicated and a campaign resumed
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -394,13 +395,14 @@ def _bool(data: dict[str, Any], key: str, default: bool) -> bool:
 
 
 def _controllers(value: Any) -> tuple[str, ...]:
-    from dualarm_hil.host.config import CONTROLLERS
+    from dualarm_hil.host.config import CONTROLLER_NAMES
 
     if not isinstance(value, list) or not value or len(set(value)) != len(value):
         raise CampaignSpecError(f"controllers: expected a list of distinct names, got {value!r}")
     for name in value:
-        if name not in (*CONTROLLERS, ""):
-            raise CampaignSpecError(f"controllers: {name!r} is not one of {', '.join(CONTROLLERS)}")
+        if name not in (*CONTROLLER_NAMES, ""):
+            raise CampaignSpecError(
+                f"controllers: {name!r} is not one of {', '.join(CONTROLLER_NAMES)}")
     return tuple(value)
 
 
@@ -533,8 +535,7 @@ def run_config(spec: CampaignSpec, point: Point) -> RunConfig:
     from dualarm_hil.host.run_commands import build_config
 
     config = build_config(spec.scenario, dict(point.overrides))
-    config.seed += point.repetition
-    return config.validate()
+    return dataclasses.replace(config, seed=config.seed + point.repetition).validate()
 
 
 def axis_columns(axes: Sequence[Axis]) -> list[str]:

@@ -40,7 +40,6 @@ import click
 import numpy as np
 
 from dualarm_hil.host.campaign.command import sigterm_interrupts
-from dualarm_hil.host.config import CONTROLLERS
 from dualarm_hil.host.sweep.grid import (
     MAX_AXES,
     MAX_VALUES_PER_AXIS,
@@ -71,6 +70,7 @@ from dualarm_hil.host.sweep.runner import (
     run_options,
     safe_state_entries,
 )
+from dualarm_hil.protocol.frames import CONTROLLER_NAMES, DRIVE_MODE_NAMES
 
 if TYPE_CHECKING:
     from dualarm_hil.host.config import RunConfig
@@ -140,9 +140,9 @@ def _sweep_dir(out: Path | None, sweep_id: str) -> Path:
                    "(1 or 2 axes), without one it is applied at every point.")
 @click.option("--scenario", default="paper-joint-4kg", show_default=True,
               help="Scenario name (scenarios/NAME.toml) or a TOML file.")
-@click.option("--controller", type=click.Choice(CONTROLLERS), help="Control law.")
+@click.option("--controller", type=click.Choice(CONTROLLER_NAMES), help="Control law.")
 @click.option("--duration", "duration_s", type=float, help="Simulated time of each run, s.")
-@click.option("--drive", type=click.Choice(("ideal", "pwm")), help="Drive model.")
+@click.option("--drive", type=click.Choice(DRIVE_MODE_NAMES), help="Drive: current or pwm.")
 @click.option("--seed", type=int, help="Seed of every run (the same at every point).")
 @click.option("--payload", "payload_kg", type=float, help="Payload at each end effector, kg.")
 @click.option("--jobs", type=click.IntRange(min=1), help="Runs at once (default: the cores).")

@@ -46,8 +46,8 @@ def test_needs_both_arms() -> None:
 
 
 def test_one_list_of_controller_kinds() -> None:
-    from dualarm_hil.host.config import CONTROLLERS
+    from dualarm_hil.host.config import CONTROLLER_NAMES
 
-    assert tuple(LAWS) == tuple(codec.CONTROLLER_KINDS) == CONTROLLERS == tuple(DEFAULT_GAINS)
+    assert tuple(LAWS) == tuple(codec.CONTROLLER_KINDS) == CONTROLLER_NAMES == tuple(DEFAULT_GAINS)
     for kind in LAWS:  # every kind builds from its default (tuned) gain set
         assert make_controller(kind).kind == kind

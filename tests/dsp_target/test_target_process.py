@@ -40,6 +40,7 @@ from dualarm_hil.protocol.codec import (
     TargetState,
 )
 from dualarm_hil.protocol.e2e import frame_crc
+from dualarm_hil.protocol.errors import RejectCounters
 from dualarm_hil.protocol.uvcan import channel_dir
 
 N = 8
@@ -47,7 +48,7 @@ F32 = np.float32
 DUALARM_HIL = Path(sys.executable).with_name("dualarm-hil")
 STARTUP_S = 20.0
 REPLY_S = 3.0
-STOPPED = re.compile(r"^dualarm-hil target: stopped by SIGTERM after (\d+) ticks")
+STOPPED = re.compile(r"^dualarm-hil target: stopped by (SIGTERM|SIGINT) after (\d+) ticks")
 
 
 # --------------------------------------------------------------------------- scripted host
@@ -323,7 +324,7 @@ def test_process_replies_to_each_sync_with_the_controllers_command(target_proces
         assert list(command.commands) == expected_command(mirror, values, outputs)
         nominal = nominal_cycles(int(outputs[-1].saturated.sum()))
         assert status.state == TargetState.RUNNING
-        assert status.rejects == codec.RejectCounts()
+        assert status.rejects == RejectCounters()
         # tick 0 also pays for the ARM frame; later ticks are the nominal tick
         assert status.dsp_cycles > nominal if tick == 0 else status.dsp_cycles == nominal
     assert any(abs(c) > 1e-3 for c in command.commands)
@@ -395,20 +396,23 @@ def test_process_safe_after_missing_syncs_then_rearmed(target_process) -> None:
     assert status.state == TargetState.RUNNING and any(command.commands)
 
 
-def test_process_sigterm_exits_zero_with_one_line_reason(target_process) -> None:
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 0), (signal.SIGINT, 130)],
+                         ids=["sigterm-0", "sigint-130"])
+def test_process_signal_exits_with_one_line_reason(target_process, sig: signal.Signals,
+                                                   code: int) -> None:
     host = target_process.host
     host.arm()
     for tick in range(4):
         host.tick(tick)
     process = target_process.process
-    process.send_signal(signal.SIGTERM)
+    process.send_signal(sig)
     out, err = process.communicate(timeout=10)
-    assert process.returncode == 0
+    assert process.returncode == code
     lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    match = STOPPED.match(lines[0])
-    assert match and int(match.group(1)) == 4
-    assert out.startswith("dualarm-hil target: ready on uvcan:")
+    assert len(lines) == 2 and out == "", err  # both state lines on stderr
+    assert lines[0].startswith("dualarm-hil target: ready on uvcan:")
+    match = STOPPED.match(lines[1])
+    assert match and match.group(1) == sig.name and int(match.group(2)) == 4
     sockets = list(channel_dir(target_process.channel).glob("*.sock"))
     assert [s for s in sockets if s.name.startswith(f"{process.pid}-")] == []
 
@@ -422,8 +426,7 @@ def test_process_sigterm_exits_zero_with_one_line_reason(target_process) -> None
         pytest.param(["--bus", "uvcan:x", "--sync-timeout-periods", "0"], "sync_timeout_periods",
                      id="timeout"),
         pytest.param(["--bus", "uvcan:x", "--cpus", "one"], "--cpus", id="cpus"),
-        pytest.param(["--bus", "uvcan:x", "--realtime-priority", "120"], "--realtime-priority",
-                     id="priority"),
+        pytest.param(["--bus", "uvcan:x", "--realtime", "120"], "--realtime", id="priority"),
     ],
 )
 def test_process_bad_options_are_one_line_usage_errors(options: list[str], field: str) -> None:

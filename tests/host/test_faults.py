@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import can
 import numpy as np
@@ -167,3 +169,54 @@ def test_crash_restarts_after_its_delay() -> None:
     events = [(tick, a.event) for tick in range(2000)
               for a in injector.actions(tick, tick * 1e-3)]
     assert events == [(1000, "start"), (1100, "restart")]
+
+
+def test_a_new_kind_is_one_registered_class() -> None:
+    from dualarm_hil.host.faults import (
+        FAULT_KINDS,
+        FaultSubject,
+        TickFault,
+        Window,
+        grammar,
+        parse_number,
+        register_fault,
+    )
+
+    @register_fault
+    @dataclass(frozen=True, kw_only=True)
+    class Nudge(TickFault):
+        kind: ClassVar[str] = "nudge"
+        window: ClassVar[Window] = Window.REQUIRED
+        keys: ClassVar[dict[str, Any]] = {
+            "joint": ("joint", lambda spec, v: int(parse_number(v, spec, "joint", 1, 8)) - 1),
+        }
+        examples = (("nudge=2@1..2,joint=3", "joint 3 nudged by 2 N·m"),)
+        torque_nm: float
+        joint: int = 0
+
+        @classmethod
+        def parse_value(cls, spec: str, value: str) -> dict[str, Any]:
+            return {"torque_nm": parse_number(value, spec, "nudge", 0.0, 100.0)}
+
+        def act(self, host: FaultSubject, event: str) -> None:
+            host.plant.nudges.append((event, self.joint, self.torque_nm))
+
+    try:
+        fault = parse_fault("nudge=2@1..2,joint=3")
+        assert isinstance(fault, Nudge) and (fault.torque_nm, fault.joint) == (2.0, 2)
+        assert "nudge" in grammar() and "--fault nudge=2" in describe_faults()
+        with pytest.raises(FaultSpecError, match="needs a window"):
+            parse_fault("nudge=2@1")
+
+        nudges: list[tuple[str, int, float]] = []
+
+        class Subject:
+            plant = type("Plant", (), {"nudges": nudges})()
+
+        injector = FaultInjector([fault])
+        for tick in range(2500):
+            for action in injector.actions(tick, tick * 1e-3):
+                action.fault.act(Subject(), action.event)  # type: ignore[arg-type]
+        assert nudges == [("start", 2, 2.0), ("end", 2, 2.0)]
+    finally:
+        del FAULT_KINDS["nudge"]

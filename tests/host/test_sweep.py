@@ -346,7 +346,7 @@ def test_small_sweep_end_to_end(tmp_path: Path) -> None:
         config = load_scenario(str(Path(row["run_dir"]) / "config.toml"))
         assert config.bus == f"uvcan:{row['channel']}"
         assert config.duration_s == pytest.approx(0.3)
-        assert ";".join(config.faults) == row["faults"]
+        assert ";".join(config.fault_specs) == row["faults"]
         summary = json.loads((Path(row["run_dir"]) / "summary.json").read_text())
         assert summary["complete"] is True
     late = {(float(r["latency_ms"]), float(r["jitter_ms"])): int(r["late_commands"])

@@ -24,7 +24,7 @@ from dualarm_hil.protocol.codec import (
     HeartbeatFrame,
     NodeId,
     ReferenceFrame,
-    RejectCounts,
+    RejectCounters,
     SensorFrame,
     StatusFrame,
     SyncFrame,
@@ -77,7 +77,7 @@ FRAMES: dict[str, st.SearchStrategy[Any]] = {
     "command-pwm": st.builds(CommandFrame, ticks, st.just(DriveMode.PWM), octet(f32(-1.0, 1.0))),
     "status": st.builds(
         StatusFrame, ticks, st.integers(0, 2**32 - 1), st.sampled_from(TargetState),
-        st.builds(RejectCounts, u16, u16, u16, u16, u16, u16, u16),
+        st.builds(RejectCounters, u16, u16, u16, u16, u16, u16, u16),
     ),
     "arm": st.builds(
         ArmFrame, alives, st.sampled_from(ArmCommand), st.sampled_from(Controller),

@@ -85,8 +85,8 @@ choice = [11, 12]
     config = run_config(spec, first[0])
     latency = first[0].values["latency_ms"]
     assert 0.0 <= latency <= 2.0
-    assert config.faults[0] == "sensor=noise:2"
-    assert config.faults[-1] == f"latency={latency:.6g}ms,dir=up"
+    assert config.fault_specs[0] == "sensor=noise:2"
+    assert config.fault_specs[-1] == f"latency={latency:.6g}ms,dir=up"
     assert config.seed in (11, 12) and config.duration_s == 0.5
 
 
