@@ -82,11 +82,13 @@ def test_effective_config_round_trips_through_toml(tmp_path: Path) -> None:
 def _run_overrides(argv: list[str]) -> tuple[str, dict[str, object]]:
     from dualarm_hil.host.run_commands import run
 
-    ctx = run.make_context("run", argv)
-    params = dict(ctx.params)
-    for name in ("out", "plot", "as_json"):
-        params.pop(name)
-    return params.pop("scenario"), params  # type: ignore[return-value]
+    import dataclasses
+
+    from dualarm_hil.host.config import RunConfig
+
+    params = dict(run.make_context("run", argv).params)
+    keys = {f.name for f in dataclasses.fields(RunConfig)} | {"extra_faults"}
+    return params.pop("scenario"), {k: v for k, v in params.items() if k in keys}
 
 
 def test_config_argv_is_the_inverse_of_the_command_line() -> None:

@@ -97,7 +97,7 @@ fault = "latency={value}ms"
 range = "0..1:2"
 """))
     configs = [run_config(spec, p) for p in spec.points()]
-    assert [c.faults for c in configs] == [[], ["latency=1ms"]]
+    assert [c.fault_specs for c in configs] == [[], ["latency=1ms"]]
 
 
 @pytest.mark.parametrize(
