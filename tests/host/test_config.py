@@ -80,11 +80,10 @@ def test_effective_config_round_trips_through_toml(tmp_path: Path) -> None:
 
 # --------------------------------------------------------------------------- parse once
 def _run_overrides(argv: list[str]) -> tuple[str, dict[str, object]]:
-    from dualarm_hil.host.run_commands import run
-
     import dataclasses
 
     from dualarm_hil.host.config import RunConfig
+    from dualarm_hil.host.run_commands import run
 
     params = dict(run.make_context("run", argv).params)
     keys = {f.name for f in dataclasses.fields(RunConfig)} | {"extra_faults"}
