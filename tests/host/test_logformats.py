@@ -22,7 +22,7 @@ from dualarm_hil.host.logformats import (
 )
 from dualarm_hil.protocol import codec
 
-START_UNIX_S = 1_797_000_000.25  # 2026-12-12: a converted log must show this date, not 1970
+START_UNIX_S = 1_797_000_000.25  # 2026-12-11 14:40 UTC: a converted log shows it, not 1970
 #: How far each format keeps an absolute time stamp (ASC's start line has milliseconds).
 ABSOLUTE_TOLERANCE_S = {"log": 1e-6, "asc": 1e-3, "blf": 1e-6, "mf4": 1e-6}
 
@@ -58,6 +58,28 @@ def test_every_format_reads_back_frame_for_frame(tmp_path: Path, name: str) -> N
         assert got.timestamp - read[0].timestamp == pytest.approx(stamp - written[0][0],
                                                                   abs=2e-6)
     assert datetime.fromtimestamp(read[0].timestamp).year == 2026
+
+
+def test_mf4_opens_in_asammdf_with_the_runs_start(tmp_path: Path) -> None:
+    from asammdf import MDF
+
+    written = _frames()
+    log = open_bus_log(tmp_path, "mf4", "vcan0", START_UNIX_S)
+    for stamp, msg in written:
+        log.write(msg, stamp)
+    log.close()
+    mdf = MDF(tmp_path / "bus.mf4")
+    assert mdf.header.start_time.timestamp() == pytest.approx(START_UNIX_S, abs=1e-6)
+    ids = mdf.get("CAN_DataFrame.ID")
+    assert list(ids.samples) == [m.arbitration_id for _, m in written]
+    assert list(ids.timestamps) == pytest.approx([t - START_UNIX_S for t, _ in written],
+                                                 abs=1e-6)
+    assert list(mdf.get("CAN_DataFrame.EDL").samples) == [int(m.is_fd) for _, m in written]
+    assert list(mdf.get("CAN_DataFrame.BRS").samples) == [int(m.bitrate_switch)
+                                                          for _, m in written]
+    assert list(mdf.get("CAN_DataFrame.DataLength").samples) == [len(m.data)
+                                                                 for _, m in written]
+    mdf.close()
 
 
 @pytest.mark.parametrize(("text", "expected"), [
