@@ -30,6 +30,7 @@ controllers = ["adaptive", "pid"]
 
 [run]
 duration_s = {duration}
+settle_s = 0.0
 
 [axes.payload_kg]
 uniform = [0.0, 6.0]
