@@ -40,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import textwrap
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -768,8 +769,10 @@ def examples() -> list[tuple[str, str]]:
 def describe_faults() -> str:
     """The table printed by ``dualarm-hil faults``."""
     lines = ["Faults (repeat --fault SPEC; or faults = [...] in a scenario file)", "",
-             f"  grammar: {grammar()}", "  times: 1.5, 1.5s, 300ms, 250us; window @START..END "
-             "(default: the whole run)", ""]
+             *textwrap.wrap(f"grammar: {grammar()}", width=96, initial_indent="  ",
+                            subsequent_indent="           "),
+             "  times: 1.5, 1.5s, 300ms, 250us; window @START..END (default: the whole run)",
+             ""]
     listed = examples()
     width = max(len(example) for example, _ in listed)
     lines += [f"  --fault {example:<{width}}  {meaning}" for example, meaning in listed]

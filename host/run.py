@@ -311,7 +311,7 @@ def _loop(config: RunConfig, host: Host, progress: bool) -> tuple[int, str, bool
 def _safe_exit(host: Host) -> tuple[int, str, bool]:
     first = host.safe_state or {"tick": host.tick, "cause": "?"}
     died = not host.target_alive()
-    reason = f"safe state at tick {first['tick']}: {first['cause']}"
+    reason = safe_state_text(first)
     if host.safe_events and host.safe_events[-1]["event"] == "recovered":
         reason += " (recovered)"
     return (EXIT_TARGET if died else EXIT_FAILED), reason, False
@@ -322,6 +322,14 @@ def _close_logs(host: Host | None) -> None:
         return
     host.recorder.close()
     host.plant.close()
+
+
+def safe_state_text(safe_state: dict[str, Any] | None) -> str:
+    """``safe state: none`` or ``safe state at tick 1003: missing commands`` (no Python
+    reprs on the console)."""
+    if not safe_state:
+        return "safe state: none"
+    return f"safe state at tick {safe_state['tick']}: {safe_state['cause']}"
 
 
 def summary_table(summary: dict[str, Any]) -> str:
@@ -340,11 +348,14 @@ def summary_table(summary: dict[str, Any]) -> str:
         lines.append(f"{'mean':>5} {np.mean(rms) * 1e3:>19.3f}")
     lines.append(
         f"ticks {summary['ticks']}  sim {summary['sim_time_s']:.3f} s  wall "
-        f"{summary['wall_time_s']:.2f} s  RTF {summary['real_time_factor'] or 0:.2f}  "
-        f"late {summary['late_commands']}  missing {summary['missing_commands']}  "
-        f"rejected {summary['frames_rejected']['total']}  bus load "
+        f"{summary['wall_time_s']:.2f} s  RTF {summary['real_time_factor'] or 0:.2f}  bus load "
         f"{summary['bus_load'] * 100:.1f} %  DSP max {summary['dsp_cycles_max']} cycles "
         f"({summary['dsp_budget_fraction_max'] * 100:.1f} % of Ts)"
     )
-    lines.append(f"safe state: {summary['safe_state']}  exit: {summary['exit_reason']}")
+    lines.append(
+        f"commands late {summary['late_commands']}  missing {summary['missing_commands']}  "
+        f"frames rejected {summary['frames_rejected']['total']}"
+    )
+    lines.append(safe_state_text(summary.get("safe_state")))
+    lines.append(f"exit: {summary['exit_reason']}")
     return "\n".join(lines)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -210,7 +211,8 @@ def doctor() -> None:
     spec = BusSpec.parse("auto")
     click.echo(f"bus 'auto' resolves to: {resolve_interface(spec)} on {spec.channel}")
     timing = link_timing(spec, 1e-3)
-    click.echo(f"default schedule: {timing.description}")
+    click.echo("\n".join(textwrap.wrap(f"default schedule: {timing.description}", width=98,
+                                        subsequent_indent="  ")))
     click.echo(f"SYNC ends {timing.frame_ends_s[-1] * 1e6:.1f} µs after t_k; COMMAND wire "
                f"{timing.command_wire_s * 1e6:.1f} µs")
 

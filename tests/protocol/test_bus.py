@@ -244,3 +244,72 @@ def test_socketcan_vcan0_fd_round_trip() -> None:
         for receiver in (a, b):
             got = receiver.recv(1.0)
             assert got is not None and bytes(got.data) == bytes(range(64)) and got.is_fd
+
+
+# --- python-can conventions ---------------------------------------------------------------
+PCAN_FD = ("pcan:PCAN_USBBUS1,fd=1,f_clock_mhz=80,nom_brp=1,nom_tseg1=59,nom_tseg2=20,"
+           "nom_sjw=10,data_brp=1,data_tseg1=11,data_tseg2=4,data_sjw=2")
+
+
+@pytest.mark.parametrize(
+    ("text", "value"),
+    [("80", 80), ("0x10", 16), ("1_000", 1000), ("2.5", 2.5), ("true", True), ("off", False),
+     ("PCAN_USBBUS1", "PCAN_USBBUS1")],
+    ids=["int", "hex", "underscores", "float", "true", "off", "text"],
+)
+def test_other_keys_pass_through_with_python_can_coercion(text: str, value: object) -> None:
+    kwargs = bus_kwargs(BusSpec.parse(f"pcan:PCAN_USBBUS1,some_option={text}"))
+    assert kwargs["some_option"] == value and type(kwargs["some_option"]) is type(value)
+
+
+def test_pcan_fd_timing_keys_pass_through_and_round_trip() -> None:
+    spec = BusSpec.parse(PCAN_FD)
+    kwargs = bus_kwargs(spec)
+    assert kwargs["f_clock_mhz"] == 80 and kwargs["nom_brp"] == 1 and kwargs["data_sjw"] == 2
+    assert BusSpec.parse(spec.to_text()) == spec
+
+
+def test_bit_timing_fd_keys_become_python_cans_timing_object() -> None:
+    spec = BusSpec.parse("pcan:PCAN_USBBUS1,f_clock=80000000,nom_brp=1,nom_tseg1=59,"
+                         "nom_tseg2=20,nom_sjw=10,data_brp=1,data_tseg1=11,data_tseg2=4,"
+                         "data_sjw=2")
+    kwargs = bus_kwargs(spec)
+    assert isinstance(kwargs["timing"], can.BitTimingFd)
+    assert "bitrate" not in kwargs and "nom_brp" not in kwargs
+    # the timing model uses the bit rates the timing object gives
+    assert (spec.nominal_bitrate, spec.data_bitrate) == (1_000_000, 5_000_000)
+
+
+def test_bad_bit_timing_is_a_spec_error() -> None:
+    with pytest.raises(BusSpecError, match="bit timing"):
+        BusSpec.parse("pcan:x,f_clock=80000000,brp=0,tseg1=1,tseg2=1,sjw=1")
+
+
+def test_config_file_is_ignored_unless_asked(monkeypatch: pytest.MonkeyPatch,
+                                             base_dir: str) -> None:
+    import dualarm_hil.protocol.bus as bus_module
+
+    seen: list[bool] = []
+
+    def fake_bus(*, ignore_config: bool, **kwargs: object) -> object:
+        seen.append(ignore_config)
+        return object()
+
+    monkeypatch.setattr(bus_module.can, "Bus", fake_bus)
+    open_bus("uvcan:cfg")
+    open_bus("uvcan:cfg,config=1")
+    assert seen == [True, False]
+    assert BusSpec.parse("uvcan:cfg,config=yes").to_text().endswith(",config=1")
+
+
+def test_our_buses_check_their_keys() -> None:
+    with pytest.raises(BusSpecError, match=r"field speed: not a parameter of the uvcan bus"):
+        BusSpec.parse("uvcan:x,speed=1")
+    assert dict(BusSpec.parse("uvcan:x,tx_queue_frames=8").extra) == {"tx_queue_frames": 8}
+
+
+def test_errors_do_not_offer_virtual_but_it_still_opens_in_process() -> None:
+    with pytest.raises(BusSpecError) as info:
+        BusSpec.parse("foo")
+    assert "virtual" not in str(info.value)
+    assert BusSpec.parse("virtual:x").interface == "virtual"
