@@ -51,7 +51,7 @@ ARMS = ("left", "right")
 SHADES = {  # kind of window -> (colour, alpha, legend label)
     "fault": ("tab:orange", 0.18, "fault active"),
     "safe": ("tab:red", 0.22, "safe state"),
-    "settle": ("tab:green", 0.18, "re-entry (settle)"),
+    "settle": ("tab:green", 0.18, "re-entry after recovery"),
     "hold": ("tab:grey", 0.15, "start hold (settle_s, not scored)"),
 }
 

@@ -29,7 +29,7 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("export") / "run"
     done = subprocess.run(
         [sys.executable, "-m", "dualarm_hil", "run", "--bus", f"uvcan:t{uuid.uuid4().hex[:10]}",
-         "--out", str(out), "--duration", "0.4", "--no-plot", "--mcap",
+         "--out", str(out), "--duration", "0.4", "--settle", "0", "--no-plot", "--mcap",
          "--fault", "bus-off@0.1..0.12", "--recover"],
         capture_output=True, text=True, timeout=240)
     assert done.returncode in (0, 1), done.stdout + done.stderr

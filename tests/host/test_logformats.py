@@ -102,7 +102,8 @@ def test_bad_bus_log_is_a_config_error_naming_the_key(text: str) -> None:
 def _run(out: Path, *extra: str) -> dict[str, object]:
     done = subprocess.run(
         [sys.executable, "-m", "dualarm_hil", "run", "--bus", f"uvcan:t{uuid.uuid4().hex[:10]}",
-         "--out", str(out), "--no-plot", *extra], capture_output=True, text=True, timeout=240)
+         "--out", str(out), "--no-plot", "--settle", "0", *extra], capture_output=True,
+        text=True, timeout=240)
     assert done.returncode == 0, done.stdout + done.stderr
     summary: dict[str, object] = json.loads((out / "summary.json").read_text())
     return summary

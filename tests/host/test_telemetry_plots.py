@@ -124,7 +124,7 @@ def test_windows_come_from_fault_events_safe_column_and_recovery(tmp_path: Path)
     assert windows.spans["settle"] == [(0.05, pytest.approx(0.07))]
     assert windows.instants == [(0.03, "crash@0.03")]
     labels = [h.get_label() for h in windows.legend_handles()]
-    assert labels == ["fault active", "safe state", "re-entry (settle)", "fault event"]
+    assert labels == ["fault active", "safe state", "re-entry after recovery", "fault event"]
 
 
 def test_sweep_counts_get_integer_ticks() -> None:
