@@ -7,7 +7,6 @@
 * ``drive.png``: commands and motor currents against the current limits, per arm, and
   the command latency with late and missing commands marked.
 * :func:`plot_compare`: the errors of several runs on common axes (adaptive against PID).
-* :func:`plot_sweep_1d`: ``sweep.png`` of a 1-D fault sweep.
 
 Units are those of the tables and files: positions rad, velocities rad/s, position
 errors mrad (the summary table's unit), currents A, latency µs. Every time axis is
@@ -34,7 +33,6 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
-from matplotlib.ticker import MaxNLocator
 from numpy.typing import NDArray
 
 from dualarm_hil.host.telemetry import Telemetry
@@ -322,41 +320,3 @@ def plot_compare(run_dirs: Sequence[Path], labels: Sequence[str], path: Path) ->
         _ylabel(axes[j][0], j, "pos. error (mrad)")
         _ylabel(axes[j][1], j, "vel. error (rad/s)")
     return _finish(fig, axes, path, Windows(), handles)
-
-
-def plot_sweep_1d(values: Sequence[float], axis_label: str, rms_mean_rad: Sequence[float],
-                  rms_max_rad: Sequence[float], safe_entries: Sequence[int], path: Path,
-                  title: str, log_error_axis: bool = False) -> Path:
-    """``sweep.png`` of a 1-D sweep: RMS position error (mrad) and safe-state entries (a
-    count: integer ticks) against the swept value (integer ticks when it is a count)."""
-    fig = sweep_1d_figure(values, axis_label, rms_mean_rad, rms_max_rad, safe_entries, title,
-                          log_error_axis)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
-
-
-def sweep_1d_figure(values: Sequence[float], axis_label: str, rms_mean_rad: Sequence[float],
-                    rms_max_rad: Sequence[float], safe_entries: Sequence[int], title: str,
-                    log_error_axis: bool = False) -> Figure:
-    """The figure of :func:`plot_sweep_1d` (not saved)."""
-    fig, (ax_err, ax_safe) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    fig.suptitle(title, fontsize=11)
-    x = np.asarray(values, dtype=float)
-    ax_err.plot(x, np.asarray(rms_mean_rad) * RAD_TO_MRAD, "o-", label="mean over joints")
-    ax_err.plot(x, np.asarray(rms_max_rad) * RAD_TO_MRAD, "s--", label="max over joints")
-    if log_error_axis:
-        ax_err.set_yscale("log")
-    ax_err.set_ylabel("RMS position error (mrad)")
-    ax_err.legend(fontsize=8, loc="best")
-    ax_safe.plot(x, safe_entries, "o-", color="tab:red")
-    ax_safe.set_ylabel("safe-state entries")
-    ax_safe.yaxis.set_major_locator(MaxNLocator(integer=True))
-    ax_safe.set_ylim(bottom=-0.2)
-    if np.all(np.isfinite(x)) and np.allclose(x, np.round(x)):
-        ax_safe.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax_safe.set_xlabel(axis_label)
-    for ax in (ax_err, ax_safe):
-        ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    return fig

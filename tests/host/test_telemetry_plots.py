@@ -13,7 +13,6 @@ from dualarm_hil.host.plots import (
     plot_run,
     run_title,
     run_windows,
-    sweep_1d_figure,
 )
 from dualarm_hil.host.telemetry import (
     PER_JOINT,
@@ -125,15 +124,3 @@ def test_windows_come_from_fault_events_safe_column_and_recovery(tmp_path: Path)
     assert windows.instants == [(0.03, "crash@0.03")]
     labels = [h.get_label() for h in windows.legend_handles()]
     assert labels == ["fault active", "safe state", "re-entry after recovery", "fault event"]
-
-
-def test_sweep_counts_get_integer_ticks() -> None:
-    fig = sweep_1d_figure([1, 2, 3, 4, 5], "watchdog periods", [1e-3] * 5, [2e-3] * 5,
-                          [0, 1, 1, 2, 3], "sweep")
-    _, ax_safe = fig.axes
-    for ticks in (ax_safe.get_yticks(), ax_safe.get_xticks()):
-        assert np.allclose(ticks, np.round(ticks))
-    fractional = sweep_1d_figure([0.0, 0.5e-3, 1e-3], "latency (s)", [1e-3] * 3, [2e-3] * 3,
-                                 [0, 0, 1], "sweep")
-    assert not np.allclose(fractional.axes[1].get_xticks(),
-                           np.round(fractional.axes[1].get_xticks()))
