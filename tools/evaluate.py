@@ -17,11 +17,13 @@ the command over the whole run, as a share of full scale: the tuner's constraint
 
 Outputs in ``--out`` (default ``runs/evaluate``): ``evaluation.json`` (every run),
 ``evaluation.md`` (the tables the README's comparison section is made of) and
-``evaluation.png``.
+``evaluation.png``. ``--resume`` reads back the runs an earlier (interrupted) evaluation
+finished in the same directory with the same gain files and scenarios.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -122,6 +124,7 @@ class Result:
     safe_state: str | None
     run_dir: str
     wall_s: float
+    reused: bool = False
 
     @property
     def mean_rms_rad(self) -> float:
@@ -138,15 +141,37 @@ def _current_limits() -> np.ndarray:
     return np.array([drive_current_limit_a(j) for j in range(N_JOINTS)])
 
 
-def run_one(entry: Entry, case: Case, out_dir: Path) -> Result:
-    """One real-bus run of ``entry`` on ``case``; its figures from telemetry.csv."""
-    from dualarm_hil.tools.hil import run_scenario
+def _fingerprint(entry: Entry, case: Case) -> str:
+    """What a run's result depends on besides the code: the gain file's bytes and the case."""
+    from dualarm_hil.dsp_target.gains import resolve_gains_path
+
+    gains = hashlib.sha256(resolve_gains_path(entry.gains).read_bytes()).hexdigest()
+    return json.dumps({"gains": gains, "controller": entry.controller, "case": asdict(case)},
+                      sort_keys=True)
+
+
+def run_one(entry: Entry, case: Case, out_dir: Path, resume: bool = False) -> Result:
+    """One real-bus run of ``entry`` on ``case``; its figures from telemetry.csv.
+
+    With ``resume``, a finished run of the same gain file and case in ``out_dir`` is read
+    back instead of run again."""
+    from dualarm_hil.tools.hil import HilRun, run_scenario
 
     run_dir = out_dir / "runs" / f"{entry.gains}__{_slug(case.name)}"
+    stamp, fingerprint = run_dir / "evaluate.json", _fingerprint(entry, case)
     started = time.perf_counter()
-    run = run_scenario("paper-joint-4kg", out=run_dir, faults=case.faults,
-                       controller=entry.controller, gains=entry.gains, **case.options())
-    wall_s = time.perf_counter() - started
+    if resume and stamp.is_file() and json.loads(stamp.read_text())["fingerprint"] == fingerprint:
+        previous = json.loads(stamp.read_text())
+        run = HilRun(run_dir, previous["exit_code"],
+                     json.loads((run_dir / "summary.json").read_text()), "", "")
+        wall_s, reused = float(previous["wall_s"]), True
+    else:
+        reused = False
+        run = run_scenario("paper-joint-4kg", out=run_dir, faults=case.faults,
+                           controller=entry.controller, gains=entry.gains, **case.options())
+        wall_s = time.perf_counter() - started
+        stamp.write_text(json.dumps({"fingerprint": fingerprint, "exit_code": run.exit_code,
+                                     "wall_s": wall_s}))
     telemetry = run.telemetry
     t = telemetry.column("t_s")
     after = t >= SETTLE_S - 1e-9
@@ -162,7 +187,7 @@ def run_one(entry: Entry, case: Case, out_dir: Path) -> Result:
         chatter_share=float(np.max(chatter_share(command, "ideal"))) if len(command) > 1 else 0.0,
         safe_state=(run.summary.get("safe_state") or {}).get("cause") if isinstance(
             run.summary.get("safe_state"), dict) else run.summary.get("safe_state"),
-        run_dir=str(run_dir), wall_s=wall_s,
+        run_dir=str(run_dir), wall_s=wall_s, reused=reused,
     )
 
 
@@ -202,10 +227,14 @@ class Evaluation:
         return rows
 
     def markdown(self, command: str) -> str:
+        reused = sum(r.reused for r in self.results)
+        runs_wall_s = sum(r.wall_s for r in self.results)
         lines = [
             f"`{command}` — {len(self.results)} real-bus runs (lock-step, seed 0), "
-            f"{self.wall_s:.0f} s wall. Errors over the trajectory only (after the "
-            f"{SETTLE_S:g} s settle).", "",
+            f"{self.wall_s:.0f} s wall"
+            + (f" ({reused} runs read back from an earlier invocation; all runs' own wall "
+               f"time {runs_wall_s:.0f} s)" if reused else "")
+            + f". Errors over the trajectory only (after the {SETTLE_S:g} s settle).", "",
             "| controller | gain set | mean RMS (mrad) | worst RMS (mrad), scenario | "
             "max \\|E\\| (mrad) | peak current (% of limit) | chatter max | safe states |",
             "|---|---|---:|---|---:|---:|---:|---:|",
@@ -240,7 +269,7 @@ class Evaluation:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, (ax, ax2) = plt.subplots(2, 1, figsize=(13, 8.5),
+        fig, (ax, ax2) = plt.subplots(2, 1, figsize=(13, 9.5),
                                       gridspec_kw={"height_ratios": [3, 1.3]})
         width = 0.8 / len(self.entries)
         x = np.arange(len(self.cases))
@@ -257,10 +286,16 @@ class Evaluation:
         ax.set_yscale("log")
         ax.set_ylabel("mean RMS position error (mrad, log)")
         ax.set_title("Every controller on the evaluation set (real bus, lock-step; "
-                     "errors after the settle)")
+                     "errors after the settle; × = left the 0.5 rad bound)")
         ax.set_xticks(x, [c.name for c in self.cases], rotation=25, ha="right", fontsize=8)
         ax.grid(axis="y", which="both", alpha=0.3)
-        ax.legend(fontsize=8, ncol=2)
+        ax.legend(fontsize=8, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.32))
+        for k, entry in enumerate(self.entries):  # unbounded runs get a mark, not a bar
+            for i, case in enumerate(self.cases):
+                if not math.isfinite(self._cell(entry, case)):
+                    ax.annotate("×", (i + (k - (len(self.entries) - 1) / 2) * width,
+                                      ax.get_ylim()[0]), ha="center", va="bottom",
+                                color=colors[k % len(colors)], fontsize=12)
         ax2.axhline(CHATTER_SHARE * 100, color="k", ls="--", lw=1,
                     label=f"bound {CHATTER_SHARE:.0%}")
         ax2.set_ylabel("chatter (% FS/tick)")
@@ -272,14 +307,14 @@ class Evaluation:
 
 
 def evaluate_all(cases: Sequence[Case], entries: Sequence[Entry], out_dir: Path, jobs: int,
-                 progress: bool = True) -> Evaluation:
+                 progress: bool = True, resume: bool = False) -> Evaluation:
     """Run every (controller, case) pair, ``jobs`` at a time, longest first."""
     evaluation = Evaluation(cases, entries)
     pairs = [(e, c) for c in sorted(cases, key=lambda c: -c.duration_s / c.period_s)
              for e in entries]
     started = time.perf_counter()
     with ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(run_one, e, c, out_dir) for e, c in pairs]
+        futures = [pool.submit(run_one, e, c, out_dir, resume) for e, c in pairs]
         with click.progressbar(length=len(futures), label="evaluate",
                                file=sys.stderr if progress else open(os.devnull, "w")) as bar:
             for future in futures:
@@ -325,8 +360,10 @@ def replace_block(path: Path, text: str) -> None:
               help="Evaluate only these gain sets (repeatable), e.g. --controller pid.")
 @click.option("--readme", type=click.Path(dir_okay=False, exists=True, path_type=Path),
               default=None, help="Replace the README's evaluate block with the tables.")
+@click.option("--resume", is_flag=True,
+              help="Reuse finished runs in --out made with the same gain file and scenario.")
 def evaluate(quick: bool, as_json: bool, out: Path, jobs: int | None,
-             only: tuple[str, ...], readme: Path | None) -> int:
+             only: tuple[str, ...], readme: Path | None, resume: bool) -> int:
     """Run every controller over the evaluation set on the real bus; write table and plot."""
     entries = available([e for e in CONTROLLERS if not only or e.gains in only])
     if not entries:
@@ -335,7 +372,7 @@ def evaluate(quick: bool, as_json: bool, out: Path, jobs: int | None,
     cases = QUICK_SET if quick else EVALUATION_SET
     out.mkdir(parents=True, exist_ok=True)
     jobs = jobs or os.cpu_count() or 1
-    evaluation = evaluate_all(cases, entries, out, jobs, progress=not as_json)
+    evaluation = evaluate_all(cases, entries, out, jobs, progress=not as_json, resume=resume)
     command = "dualarm-hil evaluate" + (" --quick" if quick else "")
     (out / "evaluation.json").write_text(json.dumps({
         "command": command, "wall_s": evaluation.wall_s, "settle_s": SETTLE_S,
