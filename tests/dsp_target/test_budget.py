@@ -56,7 +56,9 @@ def _inputs(rng: np.random.Generator, n: int, tick: int, counts: np.ndarray):
 def test_scalar_reference_computes_what_the_controller_computes_and_counts_match(
     kind: str, structure: str, drive: str, n: int
 ) -> None:
-    gains = load_gains("tuned")
+    # the scalar reference has no leakage or projection (robust_ops counts them in closed
+    # form): a set without them, whose rates are large enough to show in a few ticks
+    gains = load_gains("adaptive-omega10")
     controller = make_controller(kind, gains, structure, drive, n_joints=n, period_s=0.001)
     reference = ScalarReference(kind, gains, n, structure, drive, period_s=0.001)
     rng = np.random.default_rng(7)
@@ -84,7 +86,7 @@ def test_scalar_reference_computes_what_the_controller_computes_and_counts_match
 
 def test_reference_differs_when_the_law_differs() -> None:
     """The comparison above can fail: another gain set gives another command."""
-    gains = load_gains("tuned")
+    gains = load_gains("adaptive-omega10")
     other = dataclasses.replace(
         gains, adaptation=dataclasses.replace(gains.adaptation, p1=gains.adaptation.p1 * 2.0)
     )

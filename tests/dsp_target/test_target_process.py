@@ -26,6 +26,7 @@ from dualarm_hil.dsp_target.budget import (
     compute_ops,
     cycles_per_tick,
     io_ops,
+    law_options,
 )
 from dualarm_hil.dsp_target.controller import Controller, make_controller
 from dualarm_hil.dsp_target.target import Target, TargetConfig
@@ -128,7 +129,8 @@ def nominal_cycles(saturated: int, kind: str = "adaptive", drive: str = "current
     A clipped joint skips its gain integrals (anti-windup), so it costs fewer cycles.
     """
     parts = io_ops(N, drive)
-    _add_parts(parts, compute_ops(kind, N, "decentralized", drive, saturated))
+    options = law_options(reference_controller(kind, drive).gains)  # the default set's
+    _add_parts(parts, compute_ops(kind, N, "decentralized", drive, saturated, options))
     return CycleCount(parts, C80_COSTS, DEFAULT_CLOCK).cycles
 
 
