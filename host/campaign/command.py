@@ -286,7 +286,8 @@ def campaign(spec_file: str, scheduler: str | None, workers: int | None, out: Pa
     try:
         spec = load_campaign(spec_file)
     except CampaignSpecError as error:
-        raise click.UsageError(f"campaign {spec_file}: {error}") from error
+        text = str(error).removeprefix("campaign: ")
+        raise click.UsageError(f"campaign {spec_file}: {text}") from error
     from dualarm_hil.host.campaign.spec import resolve_campaign_path
 
     if scheduler is not None and workers is not None:
