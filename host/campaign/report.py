@@ -247,17 +247,21 @@ def plot_heatmap(rows: Sequence[dict[str, Any]], axes: Sequence[str], metric: st
     y_edges = np.linspace(y_all.min(), y_all.max(), bins + 1)
     grids = [_binned_mean([r for r in rows if str(r["controller"]) == c], x_axis, y_axis,
                           metric, x_edges, y_edges) for c in controllers]
+    from matplotlib.colors import LogNorm, Normalize
+
     finite = np.concatenate([g[np.isfinite(g)] for g in grids])
     vmin, vmax = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    log = vmin > 0 and vmax / vmin >= 10  # one shared scale, logarithmic across decades
+    norm = LogNorm(vmin=vmin, vmax=vmax) if log else Normalize(vmin=vmin, vmax=vmax)
     for ax, controller, grid in zip(panels[0], controllers, grids, strict=True):
-        image = ax.pcolormesh(x_edges, y_edges, np.ma.masked_invalid(grid), vmin=vmin,
-                              vmax=vmax, cmap="viridis")
+        image = ax.pcolormesh(x_edges, y_edges, np.ma.masked_invalid(grid), norm=norm,
+                              cmap="viridis")
         for (row, col), value in np.ndenumerate(grid):
             if np.isfinite(value):
                 ax.text((x_edges[col] + x_edges[col + 1]) / 2,
                         (y_edges[row] + y_edges[row + 1]) / 2, f"{value:.3g}", ha="center",
                         va="center", fontsize=7,
-                        color="white" if value < (vmin + vmax) / 2 else "black")
+                        color="white" if norm(value) < 0.5 else "black")
         ax.set_xlabel(x_axis)
         ax.set_ylabel(y_axis)
         ax.set_title(controller, fontsize=10)
