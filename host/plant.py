@@ -67,6 +67,7 @@ from typing import cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dualarm_hil.host.disturbance import Disturbance, total_torque_nm
 from dualarm_hil.host.quiet_pybullet import pybullet as p
 from dualarm_hil.host.urdf import (
     RobotModelError,
@@ -239,17 +240,29 @@ class RobotModel:
         # rewritten file under the same name would load the old masses.
         self._load_count += 1
         path = Path(self._directory.name) / f"dualarm-{self._load_count}.urdf"
-        path.write_text(urdf_text(self.uncertainty_factor, self._payload_kg))
+        path.write_text(self.urdf())
         p.resetSimulation(physicsClientId=self.client_id)
         p.setGravity(0, 0, -GRAVITY_M_S2 if self.gravity else 0.0, physicsClientId=self.client_id)
         self.body_id = p.loadURDF(
             str(path),
             useFixedBase=True,
-            flags=p.URDF_USE_INERTIA_FROM_FILE,  # else PyBullet recomputes inertias
+            flags=self.urdf_flags(),
             physicsClientId=self.client_id,
         )
         path.unlink()
         self._index_joints()
+        self.load_extras()
+
+    def urdf(self) -> str:
+        """The robot's URDF text (a world with tools overrides it, host.peg)."""
+        return urdf_text(self.uncertainty_factor, self._payload_kg)
+
+    def urdf_flags(self) -> int:
+        """loadURDF flags: the file's inertias (else PyBullet recomputes them)."""
+        return int(p.URDF_USE_INERTIA_FROM_FILE)
+
+    def load_extras(self) -> None:
+        """Bodies beside the robot, after every (re)load: none here (host.peg adds some)."""
 
     def _index_joints(self) -> None:
         names = {}
@@ -333,10 +346,7 @@ class DualArmPlant:
 
     def __init__(self, config: PlantConfig | None = None) -> None:
         self.config = config or PlantConfig()
-        self.model = RobotModel(
-            self.config.uncertainty_factor, self.config.payload_kg, self.config.gravity,
-            self.config.gui,
-        )
+        self.model = self._make_model()
         self._client = self.model.client_id
         self._reflected_kgm2 = reflected_inertia_kgm2()
         self._rotor_matrix_kgm2 = np.diag(self._reflected_kgm2)
@@ -348,9 +358,16 @@ class DualArmPlant:
         self.seed: int | None = None
         self._time_s = 0.0
         self._state: JointState | None = None
+        #: External disturbances (host.disturbance), added to the drives' torque.
+        self.disturbances: list[Disturbance] = []
         self._reset_world(np.array(neutral_pose_rad()), np.zeros(N_JOINTS))
 
     # ------------------------------------------------------------------ world
+    def _make_model(self) -> RobotModel:
+        """The PyBullet world of the plant (a subclass may add tools and bodies)."""
+        return RobotModel(self.config.uncertainty_factor, self.config.payload_kg,
+                          self.config.gravity, self.config.gui)
+
     def _configure_world(self) -> None:
         """Time step, default motors off, damping zeroed (after every (re)load)."""
         client, body, joints = self._client, self.model.body_id, self.model.joint_indices
@@ -426,6 +443,8 @@ class DualArmPlant:
         torque = _vector8("torque_nm", torque_nm)
         if self._has_friction:
             torque = torque + self.friction_torque_nm(self._qd)
+        if self.disturbances:
+            torque = torque + total_torque_nm(self.disturbances, self._time_s, self._q)
         h = self.config.substep_s
         mass, bias = self._dynamics(self._q_list, self._qd_list)
         qdd = np.linalg.solve(mass + self._rotor_matrix_kgm2, torque - bias)
@@ -443,7 +462,10 @@ class DualArmPlant:
             stop_s = end_time_s if i == steps else start_s + (end_time_s - start_s) * i / steps
             h = stop_s - self._time_s
             if h > 0.0:
-                self._heun_step(h, torque_nm, stop_s)
+                torque = torque_nm
+                if self.disturbances:
+                    torque = torque + total_torque_nm(self.disturbances, self._time_s, self._q)
+                self._heun_step(h, torque, stop_s)
 
     def _heun_step(self, h: float, torque: Vector, stop_s: float) -> None:
         q0, v0 = self._q, self._qd

@@ -19,6 +19,16 @@ def trajectory_repeatability(cycles: int = 30, move_s: float = 0.55, dwell_s: fl
     return RepeatabilityCycles(int(cycles), move_s, dwell_s).trajectory()
 
 
+def trajectory_peg_in_hole(clearance_mm: float = 0.5, chamfer_mm: float = 1.0,
+                           duration_s: float | None = None) -> Any:
+    """Approach, descent and hold of a peg-in-hole trial at the nominal hole, see
+    :class:`host.peg.PegInsertion` (``duration_s`` is ignored)."""
+    from dualarm_hil.host.peg import PegGeometry, PegInsertion
+
+    return PegInsertion(PegGeometry(clearance_mm, chamfer_mm))
+
+
 TASK_TRAJECTORIES: dict[str, Callable[..., Any]] = {
     "repeatability": trajectory_repeatability,
+    "peg-in-hole": trajectory_peg_in_hole,
 }

@@ -42,11 +42,12 @@ class Task:
     SETTLES: ClassVar[bool] = True
 
     def __init__(self, trajectory: str, params: Mapping[str, float],
-                 settle_s: float = 0.0) -> None:
+                 settle_s: float = 0.0, seed: int = 0) -> None:
         self.trajectory_name = trajectory
         self.params = self.check(trajectory, params)
         #: The settle hold this run really has (s).
         self.settle_s = settle_s if self.SETTLES else 0.0
+        self.seed = seed
 
     @classmethod
     def check(cls, trajectory: str, params: Mapping[str, float]) -> dict[str, float]:
@@ -162,7 +163,8 @@ def task_class(trajectory: str) -> type[Task]:
 
 def task_for(config: RunConfig) -> Task:
     """The task of a run configuration."""
-    return task_class(config.trajectory)(config.trajectory, config.task, config.settle_s)
+    return task_class(config.trajectory)(config.trajectory, config.task, config.settle_s,
+                                         config.seed)
 
 
 def task_results(task: Task, run_dir: Path, title: str, plot: bool) -> dict[str, Any]:

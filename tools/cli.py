@@ -35,6 +35,7 @@ COMMANDS: dict[str, str] = {
     "campaign": "dualarm_hil.host.campaign.command:campaign",
     "tune": "dualarm_hil.tools.tune:tune",
     "evaluate": "dualarm_hil.tools.evaluate:evaluate",
+    "reproduce": "dualarm_hil.tools.reproduce:reproduce",
 }
 
 USAGE_EXIT_CODE = 2

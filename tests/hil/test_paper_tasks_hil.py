@@ -14,8 +14,8 @@ from dualarm_hil.tools.hil import HilRunner
 pytestmark = pytest.mark.hil
 
 #: RP of 3 cycles (4 kg, +6 %, resolver noise 1 count, seed 0), measured once on this
-#: code: 5.37 mm left, 5.43 mm right (the adaptive law still pulls J2 out of its
-#: gravity sag over the first cycles). The bound leaves room for tuning changes.
+#: code: 5.30 mm on each arm (the adaptive law still pulls J2 out of its gravity sag
+#: over the first cycles). The bound leaves room for tuning changes.
 RP_3_CYCLES_BOUND_MM = 10.0
 
 
@@ -43,3 +43,38 @@ cycles = 3
         assert math.isfinite(figures[arm]["rp_mm"])
         assert 0.0 < figures[arm]["rp_mm"] < RP_3_CYCLES_BOUND_MM
     assert (run.run_dir / "repeatability.png").is_file()
+
+
+def _peg_scenario(tmp_path: Path, lateral_error_mm: float) -> str:
+    return _scenario(tmp_path, f"peg{lateral_error_mm:g}", f"""
+trajectory = "peg-in-hole"
+payload_kg = [4.0, 0.0]
+duration_s = 2.9
+[task]
+clearance_mm = 0.5
+chamfer_mm = 1.0
+lateral_error_mm = {lateral_error_mm}
+""")
+
+
+def test_peg_goes_in_at_zero_lateral_error(hil: HilRunner, tmp_path: Path) -> None:
+    run = hil(_peg_scenario(tmp_path, 0.0), plot=True)
+    assert run.exit_code == 0, run.stderr
+    peg = run.summary["peg"]
+    assert peg["success"], peg
+    assert peg["final_depth_mm"] >= 0.9 * 20.0
+    assert 0.0 < peg["insertion_time_s"] < 1.1  # within the 1 s descent (+ its settling)
+    assert peg["arm_contacts"] == 0
+    assert (run.run_dir / "peg.png").is_file()
+
+
+def test_peg_jams_on_the_fixture_at_a_large_lateral_error(hil: HilRunner,
+                                                          tmp_path: Path) -> None:
+    # 8 mm is far beyond clearance + chamfer (1.5 mm): the peg lands on the flat top.
+    run = hil(_peg_scenario(tmp_path, 8.0))
+    assert run.exit_code == 0, run.stderr
+    peg = run.summary["peg"]
+    assert not peg["success"], peg
+    assert peg["jammed"], peg
+    assert peg["max_contact_force_n"] > peg["jam_force_n"]
+    assert abs(peg["final_depth_mm"]) < 1.0  # resting on the top, not in the bore

@@ -49,8 +49,8 @@ def _sample_arrays(
 
 def _join_times(traj: Trajectory) -> list[float]:
     """Where pieces join: breakpoints of polynomial parts, corners of the B."""
-    if isinstance(traj, BShapePath):
-        return traj.corner_times_s
+    if isinstance(traj, BShapePath) or hasattr(traj, "corner_times_s"):
+        return list(traj.corner_times_s)  # type: ignore[attr-defined]
     if isinstance(traj, Periodic):  # the repetitions' joins and the inner joins of each
         inner = _join_times(traj.inner)
         starts = np.arange(0.0, traj.duration_s, traj.period_s)
