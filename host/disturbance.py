@@ -25,7 +25,9 @@ down on the left hand.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -123,3 +125,17 @@ def total_torque_nm(disturbances: list[Disturbance], t_s: float, q_rad: Vector) 
     for disturbance in disturbances:
         torque += disturbance.joint_torque_nm(t_s, q_rad)
     return torque
+
+
+def plant_disturbances(faults: Iterable[Any]) -> list[Disturbance]:
+    """The disturbances among typed faults (``host.faults.Disturb``), for
+    ``plant.disturbances``: the plant applies each over its window, in plant time."""
+    return [f.disturbance for f in faults if getattr(f, "kind", "") == "disturb"]
+
+
+def disturbance_summary(faults: Iterable[Any]) -> list[dict[str, Any]]:
+    """summary.json's ``disturbances``: each disturbance's window, shape and impulse."""
+    return [{"spec": str(f), "start_s": d.start_s, "end_s": d.end_s, "shape": d.shape,
+             "impulse": d.impulse, "unit": "N·s" if d.arm >= 0 else "N·m·s"}
+            for f in faults if getattr(f, "kind", "") == "disturb"
+            for d in [f.disturbance]]

@@ -19,6 +19,7 @@ Grammar of one fault (``--fault SPEC`` on ``run``, or a string in a scenario's
 | crash    | —  (SIGKILL at START)                  | restart=DELAY            | START only |
 | sensor   | noise:STD_COUNTS, stuck:JOINT, offset:JOINT:COUNTS | —            | optional   |
 | payload  | KG (0 releases)                        | arm=left/right/both      | START only |
+| disturb  | force:FX:FY:FZ (N, at the hand) or torque:J:TAU (N·m) | arm, shape | required |
 
 ``dir`` is the direction of the frames: ``down`` host → target (SENSOR,
 REFERENCE, SYNC, ARM), ``up`` target → host (COMMAND, STATUS, heartbeat). The
@@ -50,6 +51,12 @@ from typing import Any, ClassVar, Protocol, TypeVar
 import can
 import numpy as np
 
+from dualarm_hil.host.disturbance import (
+    SHAPES,
+    Disturbance,
+    DisturbanceSpecError,
+    parse_disturbance,
+)
 from dualarm_hil.host.payload import MAX_PAYLOAD_KG
 
 DIRECTIONS = ("both", "up", "down")
@@ -601,6 +608,50 @@ class Payload(TickFault):
         if event == "start":
             for arm in ARMS[self.arm]:
                 host.plant.attach_payload(arm, self.mass_kg)
+
+
+@register_fault
+@dataclass(frozen=True, kw_only=True)
+class Disturb(TickFault):
+    """An external force at a hand (world frame) or torque on a joint (host.disturbance).
+
+    The plant applies it in its own time over the exact window (``build_host`` hands every
+    disturbance to the plant before the run), so nothing is left to do at the tick edges.
+    """
+
+    kind: ClassVar[str] = "disturb"
+    window: ClassVar[Window] = Window.REQUIRED
+    keys: ClassVar[dict[str, tuple[str, KeyParser]]] = {
+        "arm": ("arm", _choice("arm", ("left", "right"))),
+        "shape": ("shape", _choice("shape", SHAPES)),
+    }
+    examples = (("disturb=force:0:0:-100,arm=left,shape=impulse@2..2.2",
+                 "a 20 N·s push down on the left hand (half-sine)"),
+                ("disturb=torque:2:5@1..1.5", "5 N·m on joint 2 for 0.5 s"))
+    value: str
+    arm: str | None = None
+    shape: str = "step"
+
+    @classmethod
+    def parse_value(cls, spec: str, value: str) -> dict[str, Any]:
+        return {"value": value}
+
+    @classmethod
+    def build(cls, spec: str, start_s: float, end_s: float, fields: dict[str, Any]) -> Fault:
+        fault = cls(spec=spec, start_s=start_s, end_s=end_s, **fields)
+        try:
+            fault.disturbance  # noqa: B018 - validates the value with the keys and window
+        except DisturbanceSpecError as error:
+            raise _fail(spec, str(error)) from None
+        return fault
+
+    @property
+    def disturbance(self) -> Disturbance:
+        """What the plant applies."""
+        return parse_disturbance(self.value, self.arm, self.shape, self.start_s, self.end_s)
+
+    def act(self, host: FaultSubject, event: str) -> None:
+        """Nothing: the plant has it from the start (see the class doc)."""
 
 
 # --------------------------------------------------------------------------- parsing

@@ -25,14 +25,15 @@ nominal position, in a direction drawn from the run's seed.
 Contact parameters (set on peg, fixture and table; :class:`ContactParameters`):
 lateral friction μ = 0.3 (steel on steel, lubricated), restitution 0, contact
 stiffness k = 1e6 N/m and damping c = 2e3 N·s/m, collision margin 0.1 mm. Bullet
-turns k, c into a per-step ERP = h·k/(h·k + c) and CFM = 1/(h·k + c): with the
-host's sub-step h = 0.25 ms, h·k = 250 N/m·s, ERP = 0.11 and CFM = 4.4e-4, so a
-penetration is recovered over ~9 steps (2 ms) and the contact is compliant; a
-longer step stiffens it (h = 1 ms: ERP = 0.33). Contact impulses act on the link
-inertias only (the rotor inertia N²·Jm is a torque the plant adds from the contact-
-free solve, see host.plant): in a static push the contact force PyBullet reports
-is M(M + D_r)⁻¹ of the rigid-rotor value — the forces here are that, not a
-force sensor's reading.
+turns k, c into a per-step ERP = h·k/(h·k + c) and CFM = 1/(h·k + c). The host steps the
+plant in segments cut at each command's arrival (host.stepping: two PyBullet steps per
+1 ms period here, h ≈ 0.1–0.9 ms): at h = 0.25 ms ERP = 0.11, CFM = 4.4e-4 (a penetration
+recovered over ~2 ms), at h = 1 ms ERP = 0.33 — the same k, c make a stiffer contact with
+a longer step, so the contact's stiffness varies with where the command lands in the
+period. Contact impulses act on the link inertias only (the rotor inertia N²·Jm is a
+torque the plant adds from the contact-free solve, see host.plant): in a static push the
+contact force PyBullet reports is M(M + D_r)⁻¹ of the rigid-rotor value — the forces here
+are that, not a force sensor's reading.
 
 Metrics per trial (``summary.json`` → ``peg``): success (tip ≥ 90 % of the insertion
 depth below the bore's mouth at the end), insertion time (descent start → that
@@ -521,6 +522,7 @@ class PegTask(Task):
         contacts_path = path.with_suffix(".arm_contacts")
         contact = ContactParameters(friction=self.params["friction"])
         erp, cfm = contact.erp_cfm(0.25e-3)
+        erp_1ms, cfm_1ms = contact.erp_cfm(1e-3)
         return {"peg": {**metrics, **{k: self.params[k] for k in self.PARAMS},
                         "fixture_offset_mm": (self.fixture_top_m() - self.geometry.hole_top_m())
                         [:2].__truediv__(MM).tolist(),
@@ -530,7 +532,8 @@ class PegTask(Task):
                                     "restitution": contact.restitution,
                                     "stiffness_n_m": contact.stiffness_n_m,
                                     "damping_n_s_m": contact.damping_n_s_m,
-                                    "erp_at_0.25ms": erp, "cfm_at_0.25ms": cfm}}}
+                                    "erp_at_0.25ms": erp, "cfm_at_0.25ms": cfm,
+                                    "erp_at_1ms": erp_1ms, "cfm_at_1ms": cfm_1ms}}}
 
     def plot(self, run_dir: Path, telemetry: Telemetry, summary: dict[str, Any],
              title: str) -> list[Path]:

@@ -94,6 +94,7 @@ def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
                target: ManagedTarget | None, channel: str, babbler: Babbler | None,
                gui: bool = False) -> Host:
     """Plant, drive, resolvers, trajectory, faults and logs of the host, from the configuration."""
+    from dualarm_hil.host.disturbance import plant_disturbances
     from dualarm_hil.host.drives import make_drive
     from dualarm_hil.host.plant import PlantConfig
     from dualarm_hil.host.resolver import Resolvers
@@ -106,6 +107,7 @@ def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
         payload_kg=config.payload_kg, gui=gui,
     ), run_dir)
     plant.reset(seed=config.seed)
+    plant.disturbances = plant_disturbances(config.faults)
     machine = Machine(plant, make_drive(config.drive), Resolvers(seed=config.seed))
     plan = ControlPlan(
         trajectory=task.make_trajectory(), period_s=config.period_s,
@@ -274,6 +276,8 @@ def execute_run(config: RunConfig, out: Path | None = None, progress: bool = Tru
         if host is not None and host.tick > 0:
             from dualarm_hil.host.tasks import task_for, task_results
             summary.update(task_results(task_for(config), run_dir, title, plot))
+        from dualarm_hil.host.disturbance import disturbance_summary
+        summary["disturbances"] = disturbance_summary(config.faults)
         write_summary(run_dir, summary)
         if plot and host is not None and host.tick > 0:
             from dualarm_hil.host.plots import plot_run

@@ -342,9 +342,9 @@ def section_peg(report: Report, profile: Profile) -> Section:
         numbers += ["", f"- contact: friction {contact['friction']}, restitution "
                         f"{contact['restitution']}, stiffness {contact['stiffness_n_m']:.0e} N/m, "
                         f"damping {contact['damping_n_s_m']:.0e} N·s/m (ERP "
-                        f"{contact['erp_at_0.25ms']:.2f}, CFM {contact['cfm_at_0.25ms']:.1e} at "
-                        "the 0.25 ms sub-step); chamfer 1 mm; one trial per cell (the direction "
-                        "of the error drawn from seed 0)"]
+                        f"{contact['erp_at_0.25ms']:.2f} at a 0.25 ms step, "
+                        f"{contact.get('erp_at_1ms', float('nan')):.2f} at 1 ms); chamfer 1 mm; "
+                        "one trial per cell (the direction of the error drawn from seed 0)"]
         done = sum(r["success"] for r in rows)
         verdict = (f"{REPRODUCED} (the task runs; the paper gives no rate): {done} of "
                    f"{len(rows)} trials inserted; see the table for where it stops working")

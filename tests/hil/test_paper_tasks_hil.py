@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from dualarm_hil.tools.hil import HilRunner
@@ -78,3 +79,26 @@ def test_peg_jams_on_the_fixture_at_a_large_lateral_error(hil: HilRunner,
     assert peg["jammed"], peg
     assert peg["max_contact_force_n"] > peg["jam_force_n"]
     assert abs(peg["final_depth_mm"]) < 1.0  # resting on the top, not in the bore
+
+
+#: The extra position error a 20 N·s push (100 N down on the left hand, half-sine over
+#: 0.8–1.0 s; trajectory C, 4 kg, +6 %) leaves, measured once against the undisturbed run:
+#: 7.98 mrad peak on J2 during the push, 0.90 mrad from 0.5 s after it on.
+RECOVERED_EXTRA_ERROR_RAD = 2e-3
+
+
+def test_adaptive_law_recovers_from_a_20_ns_impulse(hil: HilRunner) -> None:
+    push = "disturb=force:0:0:-100,arm=left,shape=impulse@0.8..1.0"
+    free = hil("paper-joint-4kg", duration=2.0)
+    pushed = hil("paper-joint-4kg", duration=2.0, faults=[push], plot=True)
+    assert pushed.exit_code == 0 and pushed.summary["safe_state"] is None
+    assert pushed.summary["disturbances"][0]["impulse"] == pytest.approx(20.0)
+    kinds = [(e["kind"], e["event"], e["t_s"]) for e in pushed.summary["fault_events"]]
+    assert kinds == [("disturb", "start", 0.8), ("disturb", "end", 1.0)]
+    t = pushed.telemetry.column("t_s")
+    extra = np.abs(pushed.telemetry.joints("e") - free.telemetry.joints("e"))
+    during, after = (t >= 0.8) & (t < 1.2), t >= 1.5
+    assert extra[during, 1].max() > 3e-3  # the push moved J2 (left shoulder)
+    assert extra[after].max() < RECOVERED_EXTRA_ERROR_RAD  # and the law took it back
+    assert extra[:, 4:].max() < 1e-9  # the right arm felt nothing
+    assert (pushed.run_dir / "errors.png").is_file()

@@ -69,3 +69,17 @@ def test_a_downward_push_lowers_the_hand_in_the_plant() -> None:
     assert pushed.q_rad[4:] == pytest.approx(free.q_rad[4:])  # the right arm is untouched
     pushed.close()
     free.close()
+
+
+def test_the_fault_grammar_takes_a_disturbance_and_refuses_a_bad_one() -> None:
+    from dualarm_hil.host.disturbance import plant_disturbances
+    from dualarm_hil.host.faults import FaultSpecError, parse_fault
+
+    fault = parse_fault("disturb=force:0:0:-100,arm=left,shape=impulse@2..2.2")
+    (disturbance,) = plant_disturbances([fault, parse_fault("drop=0.1")])
+    assert disturbance.arm == 0 and disturbance.shape == "impulse"
+    assert (disturbance.start_s, disturbance.end_s) == (2.0, 2.2)
+    for bad in ("disturb=force:0:0:1@1..2", "disturb=torque:2:5", "disturb=torque:2:5@1",
+                "disturb=force:0:0:1,arm=left,shape=ramp@1..2"):
+        with pytest.raises(FaultSpecError):
+            parse_fault(bad)
