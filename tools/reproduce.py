@@ -53,12 +53,14 @@ class Profile:
     peg_clearances_mm: tuple[float, ...]
     peg_errors_mm: tuple[float, ...]
     peg_s: float
+    #: Simulated time of the repeatability run (None: the cycles' own duration).
+    repeatability_s: float | None = None
 
 
 PROFILES = {
     "full": Profile("full", 5.0, 8.0, 4.0, 30, (0.5, 1.0), (0.0, 1.0, 2.0, 3.0, 5.0, 8.0), 2.9),
     "quick": Profile("quick", 2.5, 6.5, 2.5, 8, (0.5, 1.0), (0.0, 3.0, 8.0), 2.9),
-    "smoke": Profile("smoke", 0.3, 0.3, 0.3, 2, (0.5,), (0.0,), 0.3),
+    "smoke": Profile("smoke", 0.3, 0.3, 0.3, 2, (0.5,), (0.0,), 0.3, 0.3),
 }
 
 
@@ -97,7 +99,8 @@ def jobs_for(profile: Profile, out: Path) -> list[Job]:
         Job("repeatability", _toml(out, "repeatability", {
             "description": "ISO 9283 cycles", "trajectory": "repeatability",
             "payload_kg": [4.0, 4.0], "uncertainty": 0.06, "faults": ["sensor=noise:1"],
-            "duration_s": 0.5 + p.cycles * 1.7, "task": {"cycles": p.cycles}})),
+            "duration_s": p.repeatability_s or 0.5 + p.cycles * 1.7,
+            "task": {"cycles": p.cycles}})),
     ]
     for clearance in p.peg_clearances_mm:
         for error in p.peg_errors_mm:
