@@ -6,6 +6,7 @@ import json
 import math
 import signal
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import can
@@ -145,13 +146,15 @@ class _StopFlag:
               help="Bus spec: interface[:channel][,fd=1,bitrate=..,dbitrate=..] "
                    "(auto, uvcan, socketcan or another python-can interface).")
 @click.option("--controller", "kind", type=click.Choice(CONTROLLER_NAMES), default="adaptive",
-              show_default=True, help="Controller built at start (an ARM frame may switch it).")
+              show_default=True,
+              help="Controller of this target (an ARM for another is refused).")
 @click.option("--gains", default=None,
               help="Gain set name (paper, tuned) or TOML file; default per controller.")
 @click.option("--structure", type=click.Choice(STRUCTURE_NAMES), default="decentralized",
               show_default=True, help="Adaptive gains: diagonal or one 4x4 block per arm.")
 @click.option("--drive", "drive_mode", type=click.Choice(DRIVE_MODE_NAMES), default="current",
-              show_default=True, help="Drive command at start (an ARM frame may switch it).")
+              show_default=True,
+              help="Drive command of this target (an ARM for another is refused).")
 @click.option("--period", "period_s", type=float, default=SAMPLING_PERIOD_S, show_default=True,
               help="Control period Ts (s): integration step and cycle budget.")
 @click.option("--sync-timeout-periods", type=int, default=5, show_default=True,
@@ -174,17 +177,23 @@ class _StopFlag:
 @click.option("--wake-before-sync-us", type=click.FloatRange(0.0, 1e6), default=0.0,
               show_default=True,
               help="Block until this long before the next SYNC is due, then poll (0: block).")
+@click.option("--auth", "auth_key_source", default=None, metavar="stdin|FILE",
+              help="Authenticate frames (SecOC-style): the key as hex from standard input "
+                   "(`stdin`: how `run` hands it over) or from a file only you can read.")
 def target(
     bus_spec: str, kind: str, gains: str | None, structure: str, drive_mode: str,
     period_s: float, sync_timeout_periods: int, sync_timeout_min_s: float,
     hold_compute: bool, max_share: float, clock_ns: float, heartbeat_period_s: float,
     realtime_priority: int, cpus: str, wake_before_sync_us: float,
+    auth_key_source: str | None,
 ) -> int:
     """Run the DSP target: block on the bus, answer each SYNC with COMMAND and STATUS."""
     from dualarm_hil.dsp_target.controller import make_controller
     from dualarm_hil.dsp_target.gains import ControllerError
     from dualarm_hil.dsp_target.target import Target, TargetConfig, TargetConfigError
     from dualarm_hil.protocol.bus import BusError, BusSpec, open_bus
+    from dualarm_hil.protocol.errors import ConfigError
+    from dualarm_hil.protocol.secoc import SecOc, parse_key, read_key_file
 
     _positive("--clock-ns", clock_ns)
     try:
@@ -202,7 +211,12 @@ def target(
             return make_controller(controller_kind, gains, structure, drive, period_s=period_s)
 
         controller = build(kind, drive_mode)
-    except (BusError, ControllerError, TargetConfigError, BudgetError) as error:
+        secoc = None
+        if auth_key_source is not None:
+            key = (parse_key(sys.stdin.readline()) if auth_key_source == "stdin"
+                   else read_key_file(Path(auth_key_source)))
+            secoc = SecOc(key)
+    except (BusError, ControllerError, TargetConfigError, BudgetError, ConfigError) as error:
         raise click.UsageError(str(error)) from error
     try:
         bus = open_bus(spec)
@@ -210,7 +224,7 @@ def target(
         raise click.ClickException(f"cannot open bus {bus_spec!r}: {error}") from error
     stop = _StopFlag()
     previous = {sig: signal.signal(sig, stop.handler) for sig in (signal.SIGTERM, signal.SIGINT)}
-    runner = Target(bus, controller, config, make_controller=build)
+    runner = Target(bus, controller, config, secoc=secoc)
     click.echo(
         f"dualarm-hil target: ready on {spec} ({kind}/{structure}, {drive_mode} drive, "
         f"period {period_s * 1e3:g} ms, SYNC timeout {config.sync_timeout_s:g} s)", err=True,

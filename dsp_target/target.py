@@ -16,12 +16,14 @@ States (STATUS.State)::
 * Every accepted SYNC is answered with COMMAND(k) and STATUS(k), in every state; the
   command is zero unless the state is RUNNING and the tick was computed. So the host always
   sees the state and the counters, and a disarmed or safe target drives nothing.
-* ARM: re-arms from any state (DISARMED, SAFE, or ARMED/RUNNING again). The frame says
-  which controller and drive mode to run (built anew if they differ from the current one;
-  an unknown or unavailable controller, e.g. COMPUTED_TORQUE, is refused and counted as a
-  range reject) and whether to reset the adapted gains (``ResetAdaptation``: RESET gives
-  the initial gains, KEEP keeps what was learnt). Arming always restarts the velocity
-  estimator and the tick sequence (the host may restart its ticks) and unfreezes.
+* ARM: arms from DISARMED or SAFE (and again while ARMED, the host repeating itself); an
+  ARM while RUNNING is refused and counted ``refused``. The frame says which controller and
+  drive mode to run: one that differs from the target's configuration is refused
+  (``refused``) unless the target was built switchable (``make_controller``, then only from
+  DISARMED or SAFE); an unknown or unavailable controller, e.g. COMPUTED_TORQUE, is a
+  range reject. ``ResetAdaptation``: RESET gives the initial gains, KEEP keeps what was
+  learnt. Arming always restarts the velocity estimator and the tick sequence (the host
+  may restart its ticks) and unfreezes. DISARM is accepted in every state.
 * SYNC timeout (RUNNING only): no SYNC for ``max(sync_timeout_periods · period_s,
   sync_timeout_min_s)`` of wall time (``time.monotonic``) → SAFE: output zero, adaptation
   frozen. The floor (default 0.5 s) keeps a lock-step host, which may run slower than real
@@ -38,9 +40,14 @@ restarted so the next computed tick does not see a count jump over several perio
 Only RUNNING (and the first SYNC after ARM) count missing frames.
 
 Malformed or unknown frames never raise: decode errors are counted by kind (STATUS
-carries crc, length, unknown, stale, repeated, missing, range); remote and extended-ID
-frames count as unknown; CAN error frames are counted apart (``error_frames``, not a
-frame reject). Frames of other nodes (COMMAND, STATUS, HEARTBEAT_TARGET) are ignored.
+carries crc, length, unknown, stale, repeated, missing, range, sequence, conflict, auth,
+refused); remote and extended-ID frames count as unknown; CAN error frames are counted
+apart (``error_frames``, not a frame reject). Counters move within their E2E window
+(:mod:`protocol.e2e`). Integrity: a frame of the target's own IDs (COMMAND, STATUS,
+HEARTBEAT_TARGET) is somebody else's, a ``conflict``; so is a second, different SENSOR or
+REFERENCE frame of a tick (neither is then used for the tick). With a
+:class:`~protocol.secoc.SecOc` every received frame's MAC and freshness are verified
+(``auth``) and every sent frame is protected.
 
 Cycles. :class:`dsp_target.budget.TickMeter` charges every frame handled since the last
 SYNC up to the stage it reached, the interrupt, the controller (when computed) and the
@@ -89,13 +96,16 @@ from dualarm_hil.protocol.codec import (
 from dualarm_hil.protocol.database import load_database
 from dualarm_hil.protocol.e2e import SequenceGuards
 from dualarm_hil.protocol.errors import (
+    ConflictError,
     MissingError,
     ProtocolError,
     RangeError,
+    RefusedError,
     RejectCounters,
     StaleError,
 )
 from dualarm_hil.protocol.parameters import JOINTS_PER_ARM, N_JOINTS, SAMPLING_PERIOD_S
+from dualarm_hil.protocol.secoc import SecOc
 from dualarm_hil.protocol.uvcan import batch_of
 
 F32 = np.float32
@@ -113,8 +123,11 @@ MODE_OF_DRIVE = {name: mode for mode, name in DRIVE_OF_MODE.items()}
 #: python-can / FrameError kind → the budget's receive stage.
 STAGE_OF_KIND = {
     "unknown": "unknown", "length": "length", "crc": "crc", "range": "range",
-    "stale": "stale", "repeated": "repeated",
+    "stale": "stale", "repeated": "repeated", "sequence": "stale", "auth": "crc",
+    "conflict": "repeated", "refused": "range",
 }
+#: States an ARM may arm from (ARMED: the host repeating its ARM until it sees ARMED).
+ARMABLE_STATES = (TargetState.DISARMED, TargetState.SAFE, TargetState.ARMED)
 
 
 class TargetError(Exception):
@@ -264,6 +277,7 @@ class Target:
         clock: Clock | None = None,
         make_controller: ControllerFactory | None = None,
         log: Callable[[str], None] | None = None,
+        secoc: SecOc | None = None,
     ) -> None:
         self.bus = bus
         self.log = log or _log_to_stderr
@@ -271,6 +285,8 @@ class Target:
         self.clock: Clock = clock or MonotonicClock()
         self.controller = controller
         self._make_controller = make_controller
+        self._secoc = secoc
+        self._last_accepted: dict[int, SensorFrame | ReferenceFrame] = {}
         self.drive_mode = controller.output.drive_mode
         self.state = TargetState.DISARMED
         self.stats = TargetStats()
@@ -382,10 +398,11 @@ class Target:
         length = len(message.data)
         try:
             frame = codec.decode_message(message)
+            if self._secoc is not None:
+                self._secoc.verify(frame_id, message.data)
             if frame_id in OTHER_NODES_IDS:
                 self.stats.ignored_frames += 1
-                self.meter.frame_in(None, length, "unknown")
-                return
+                raise ConflictError(f"{name} is this target's own ID: another sender")
             self._accept(frame_id, frame)
         except ProtocolError as error:
             self._reject(error, name, length)
@@ -402,8 +419,9 @@ class Target:
     def _accept(self, frame_id: int, frame: codec.Frame) -> None:
         """Sequence check and bookkeeping of a decoded frame (raises to reject it)."""
         if isinstance(frame, (SensorFrame, ReferenceFrame)):  # the most frequent first
+            self._check_conflict(frame_id, frame)
             self._guards.accept(frame_id, frame.tick)
-            self._pending[frame_id] = frame
+            self._pending[frame_id] = self._last_accepted[frame_id] = frame
         elif isinstance(frame, SyncFrame):
             self._guards.accept(frame_id, frame.tick)
         elif isinstance(frame, ArmFrame):
@@ -411,6 +429,14 @@ class Target:
             self._guards.accept(frame_id, frame.alive)
             self._on_arm(frame)
         # HEARTBEAT_HOST: accepted without a sequence check (a restarted host restarts it)
+
+    def _check_conflict(self, frame_id: int, frame: SensorFrame | ReferenceFrame) -> None:
+        """A second, different frame of the last accepted tick: two senders. Neither is
+        used (the pending one is dropped: the tick is not computed from a forgery)."""
+        last = self._last_accepted.get(frame_id)
+        if last is not None and last.tick == frame.tick and last != frame:
+            self._pending.pop(frame_id, None)
+            raise ConflictError(f"two different 0x{frame_id:03X} frames of tick {frame.tick}")
 
     # ------------------------------------------------------------------ ARM
     def _check_arm(self, frame: ArmFrame) -> None:
@@ -422,12 +448,18 @@ class Target:
                 f"ARM.Controller = {frame.controller.name}: this target runs "
                 + ", ".join(c.name for c in KIND_OF_CONTROLLER)
             )
+        if self.state not in ARMABLE_STATES:
+            raise RefusedError(f"ARM while {self.state.name}: allowed from DISARMED or SAFE")
         drive = DRIVE_OF_MODE[frame.drive_mode]
-        if (kind, drive) != (self.controller.kind, self.drive_mode) and not self._make_controller:
-            raise RangeError(
+        if (kind, drive) == (self.controller.kind, self.drive_mode):
+            return
+        if not self._make_controller:
+            raise RefusedError(
                 f"ARM asks for {kind}/{drive}; this target was started with "
                 f"{self.controller.kind}/{self.drive_mode} and cannot switch"
             )
+        if self.state == TargetState.ARMED:
+            raise RefusedError(f"ARM asks for {kind}/{drive} while ARMED: disarm first")
 
     def _on_arm(self, frame: ArmFrame) -> None:
         if frame.command == ArmCommand.DISARM:
@@ -454,6 +486,7 @@ class Target:
         self._pending.clear()
         for held in self._held.values():
             held.tick, held.frame, held.delta = None, None, None
+        self._last_accepted.clear()
 
     # ------------------------------------------------------------------ SYNC
     def _on_sync(self, tick: int) -> None:
@@ -573,6 +606,8 @@ class Target:
 
     def _send(self, encoded: codec.Encoded) -> None:
         """Send through a message prepared once per ID (the bus encodes it at once)."""
+        if self._secoc is not None:
+            encoded = self._secoc.protect(encoded)
         can_id, data = encoded
         message = self._prepared.get(can_id)
         if message is None:

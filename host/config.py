@@ -48,10 +48,12 @@ else:  # pragma: no cover - exercised on 3.10 only
     import tomli as tomllib
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+#: What conflicting frames on the bus do (host.integrity).
+ON_CONFLICT = ("safe", "count")
 
-__all__ = ["CLOCK_NAMES", "CONTROLLER_NAMES", "DRIVE_MODE_NAMES", "STRUCTURE_NAMES",
-           "ConfigError", "RunConfig", "build_config", "config_argv", "config_from_mapping",
-           "list_scenarios", "load_scenario", "resolve_scenario_path"]
+__all__ = ["CLOCK_NAMES", "CONTROLLER_NAMES", "DRIVE_MODE_NAMES", "ON_CONFLICT",
+           "STRUCTURE_NAMES", "ConfigError", "RunConfig", "build_config", "config_argv",
+           "config_from_mapping", "list_scenarios", "load_scenario", "resolve_scenario_path"]
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,10 @@ class RunConfig:
     | bus                  | bus spec (see ``protocol.bus.BusSpec.parse``)         |
     | watchdog_periods     | periods without a valid command before the safe state |
     | pass_max_rms_position_error_rad | pass criterion (0 = none)                  |
+    | pass_max_position_error_rad | pass criterion on the largest error (0 = none)  |
+    | auth                 | SecOC-style frame authentication (per-run key)        |
+    | on_conflict          | safe (safe state) or count, on conflicting frames     |
+    | max_log_mb           | end the run (exit 1) when its files pass this (0: no cap) |
     | faults               | typed faults (specs: see ``dualarm-hil faults``)      |
     | recover              | leave the safe state when the target answers again    |
     | recover_reset_adaptation | on recovery the target restarts its adaptation (else keeps it) |
@@ -109,6 +115,10 @@ class RunConfig:
     bus: str = "auto"
     watchdog_periods: int = 3
     pass_max_rms_position_error_rad: float = 0.0
+    pass_max_position_error_rad: float = 0.0
+    auth: bool = False
+    on_conflict: str = "safe"
+    max_log_mb: float = 0.0
     faults: tuple[Fault, ...] = ()
     recover: bool = False
     recover_reset_adaptation: bool = False
@@ -213,6 +223,9 @@ _RULES: dict[str, Callable[[str, Any], None]] = {
     "seed": _range(0, 2**32 - 1),
     "watchdog_periods": _range(1, 10_000),
     "pass_max_rms_position_error_rad": _range(0.0, 10.0),
+    "pass_max_position_error_rad": _range(0.0, 10.0),
+    "on_conflict": _choice(ON_CONFLICT),
+    "max_log_mb": _range(0.0, 1e7),
     "reentry_s": _range(1e-3, 60.0),
     "settle_s": _range(0.0, 60.0),
     "rearm_interval_periods": _range(1, 100_000),
@@ -340,7 +353,8 @@ OPTION_NAMES = {
 #: Keys that are not ``run`` options (set in a scenario file only).
 FILE_ONLY_KEYS = frozenset({"description", "recover_reset_adaptation", "reentry_s",
                             "rearm_interval_periods", "substeps",
-                            "pass_max_rms_position_error_rad", "start_unix_s", "task"})
+                            "pass_max_rms_position_error_rad", "pass_max_position_error_rad",
+                            "start_unix_s", "task"})
 
 
 def option_name(key: str) -> str:

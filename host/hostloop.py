@@ -42,6 +42,7 @@ from dualarm_hil.host.buslog import BusLog
 from dualarm_hil.host.clocks import Clock, VirtualClock
 from dualarm_hil.host.drives import REDUCTION, Drive
 from dualarm_hil.host.faults import Action, Babble, FaultInjector
+from dualarm_hil.host.integrity import HOST_IDS, HostIntegrity
 from dualarm_hil.host.rundir import ErrorStats
 from dualarm_hil.host.telemetry import TelemetryWriter
 from dualarm_hil.host.trajectories import Reference, Trajectory, smoothstep
@@ -56,7 +57,6 @@ from dualarm_hil.protocol.codec import (
     StatusFrame,
     TargetState,
 )
-from dualarm_hil.protocol.e2e import SequenceGuards
 from dualarm_hil.protocol.errors import ProtocolError, RejectCounters
 from dualarm_hil.protocol.parameters import DSP_CYCLE_S, N_JOINTS
 
@@ -178,7 +178,8 @@ class Host:
     """One host: handed its machine, bus, clock, control plan, fault layer and recorder."""
 
     def __init__(self, machine: Machine, bus: can.BusABC, clock: Clock, plan: ControlPlan,
-                 faults: FaultLayer | None = None, recorder: Recorder | None = None) -> None:
+                 faults: FaultLayer | None = None, recorder: Recorder | None = None,
+                 integrity: Callable[[RejectCounters], HostIntegrity] | None = None) -> None:
         faults = faults or FaultLayer()
         self.recorder = recorder or Recorder()
         self.plant, self.drive, self.resolvers = machine.plant, machine.drive, machine.resolvers
@@ -202,7 +203,8 @@ class Host:
         self.stats = ErrorStats(N_JOINTS)
         self.schedule = CommandSchedule(N_JOINTS)
         self.brakes = Brakes(inertia_kgm2=np.ones(N_JOINTS))
-        self.guards = SequenceGuards(codec.COUNTER_WIDTH_BITS)
+        self.integrity = (integrity or (lambda rejects: HostIntegrity(rejects, plan.drive_mode)))(
+            self.counters.rejects)
         self.safe_events: list[dict[str, Any]] = []
         self.tick = 0
         self._alive = 0
@@ -256,7 +258,7 @@ class Host:
                 continue
             frame = self._decode(msg)
             if isinstance(frame, (StatusFrame, HeartbeatFrame)) and frame.state in RUNNING_STATES:
-                self.guards.reset()
+                self.integrity.reset()
                 return
         raise TargetNotResponding(f"the target did not report ARMED within {timeout_s:g} s")
 
@@ -268,7 +270,8 @@ class Host:
         counts = self.resolvers.counts(state.q_rad)
         ref = self.trajectory.sample(0.0)
         replies = 0
-        for tick in range(periods):
+        for tick in range(-periods & 0xFFFFFFFF, 1 << 32):  # ticks before 0 (mod 2^32):
+            # the run's tick 0 is newer than all of them (E2E counters, SecOC freshness)
             for encoded in (codec.encode_sensor(tick, counts.tolist()),
                             *codec.encode_references(tick, ref.q_rad.tolist(),
                                                      ref.qd_rad_s.tolist(),
@@ -281,6 +284,7 @@ class Host:
                 if msg is not None and msg.arbitration_id == codec.STATUS_ID:
                     replies += 1
                     break
+        self.disarm_target()  # a RUNNING target refuses ARM
         self.arm_target(reset_adaptation=True)
         return replies
 
@@ -296,13 +300,14 @@ class Host:
                                 self.drive_mode)
 
     # ------------------------------------------------------------------ frames
-    @staticmethod
-    def _message(encoded: codec.Encoded) -> can.Message:
+    def _message(self, encoded: codec.Encoded) -> can.Message:
+        encoded = self.integrity.protect(encoded)
         return can.Message(arbitration_id=encoded[0], data=encoded[1], is_fd=True,
                            bitrate_switch=True, is_extended_id=False)
 
     def _put_on_bus(self, msg: can.Message, t_s: float) -> None:
         self.bus.send(msg)
+        self.integrity.sent(msg)
         if self.bus_log is not None:
             self.bus_log.write(msg, self.clock.log_time(t_s))
 
@@ -333,18 +338,10 @@ class Host:
         self._last_synced = max(self._last_synced, sync_tick)
 
     def _decode(self, msg: can.Message) -> codec.Frame | None:
-        """Decode and sequence-check a received frame; count and drop bad ones."""
-        try:
-            frame = codec.decode_message(msg)
-            if msg.arbitration_id in TARGET_FRAME_IDS:
-                self.guards.accept(msg.arbitration_id, frame[0])
-        except ProtocolError as error:
-            self.counters.rejects.count(error)
-            return None
-        if msg.arbitration_id not in TARGET_FRAME_IDS:
+        """Decode and check a received frame (host.integrity); count and drop bad ones."""
+        if msg.arbitration_id in HOST_IDS:
             self.counters.foreign_frames += 1
-            return None
-        return frame
+        return self.integrity.decode(msg)
 
     def _queue_tick_frames(self, tick: int, counts: NDArray[np.int64], ref: Reference) -> None:
         t_k = tick * self.period_s
@@ -414,7 +411,12 @@ class Host:
             if isinstance(frame, StatusFrame):
                 self._note_status(frame)
             return
+        if not self.integrity.admit_reply(msg):
+            return
         pair = self._replies.setdefault(real_tick, {})
+        if msg.arbitration_id in pair:  # a second sender answered this SYNC too
+            self.integrity.second_reply(pair[msg.arbitration_id], msg)
+            return
         pair[msg.arbitration_id] = msg
         if len(pair) == 2:
             self._resolve_pair(real_tick, pair, tick, record, model)
@@ -480,7 +482,7 @@ class Host:
     # ------------------------------------------------------------------ period
     def run_tick(self) -> TickRecord:
         """One control period."""
-        tick = self.tick
+        tick = self.integrity.tick = self.tick
         t_k = tick * self.period_s
         for action in self.faults.actions(tick, t_k):
             self._apply_action(action)
@@ -514,6 +516,10 @@ class Host:
         return applied
 
     def _account(self, tick: int, applied: int, record: TickRecord) -> None:
+        conflict = self.integrity.take_safe_cause()
+        if conflict is not None and not self.watchdog.tripped:
+            self.watchdog.trip(tick, conflict)
+            self.enter_safe_state(tick, conflict)
         if self.watchdog.tripped:
             return
         self._missing_in_streak = (record.missing or self._missing_in_streak) and applied == 0
@@ -558,6 +564,7 @@ class Host:
         q = self.plant.state.q_rad.copy()
         self.brakes.release()
         self.watchdog.rearm()
+        self.integrity.reset()
         self._rearm_tick = None
         self._reentry = _Reentry((tick + 1) * self.period_s, q)
         self.safe_events.append({"tick": tick, "t_s": tick * self.period_s,
@@ -614,7 +621,7 @@ class Host:
         """Start a fresh target process (crash fault with restart)."""
         if self.target is not None:
             self.target.restart()
-            self.guards.reset()  # the new process counts its heartbeats from 0 again
+            self.integrity.target_restarted()  # its heartbeats count from 0 again
 
     def babble(self, fault: Babble, start: bool) -> None:
         """Start or stop a babbling node where the clock needs one (babble fault)."""

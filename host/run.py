@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
 import signal
 import sys
 import time
@@ -18,6 +19,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+import can
 import click
 import numpy as np
 
@@ -33,16 +35,24 @@ from dualarm_hil.host.hostloop import (
     Recovery,
     TargetNotResponding,
 )
+from dualarm_hil.host.integrity import HostIntegrity
 from dualarm_hil.host.linktiming import LinkTiming, link_timing
 from dualarm_hil.host.logformats import bus_log_file_name, open_bus_log
-from dualarm_hil.host.rundir import new_run_dir, write_summary
+from dualarm_hil.host.rundir import RunDirError, new_run_dir, write_summary
 from dualarm_hil.host.target_proc import Babbler, ManagedTarget
 from dualarm_hil.host.telemetry import TelemetryWriter
 from dualarm_hil.protocol.bus import BusSpec, open_bus
 from dualarm_hil.protocol.codec import controller_named, drive_mode_named
 from dualarm_hil.protocol.parameters import DSP_CYCLE_S, N_JOINTS
+from dualarm_hil.protocol.secoc import SecOc, new_key
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_TARGET = 0, 1, 2, 3
+#: Files a run writes per simulated second (paper-joint-4kg, 5 s: telemetry.csv 6.6 MB,
+#: bus.log 4.4 MB), and the expected size above which a run warns.
+LOG_MB_PER_SIM_S = 2.2
+WARN_LOG_MB = 1000.0
+#: Ticks between two checks of the run directory's size against max_log_mb.
+LOG_CHECK_TICKS = 100
 
 #: Keys of the run configuration that the target is started with (same option names).
 TARGET_KEYS = ("controller", "structure", "drive", "period_s")
@@ -65,6 +75,8 @@ class _Interrupted(Exception):
 def _stop_on_signals() -> Iterator[None]:
     """Turn SIGTERM and SIGINT into an exception, so everything is flushed on the way out."""
     def raise_interrupt(signum: int, frame: FrameType | None) -> None:
+        for sig in (signal.SIGTERM, signal.SIGINT):  # a second one must not cut the clean-up
+            signal.signal(sig, signal.SIG_IGN)
         raise _Interrupted(signal.Signals(signum).name)
 
     previous = {s: signal.signal(s, raise_interrupt) for s in (signal.SIGTERM, signal.SIGINT)}
@@ -87,12 +99,13 @@ def target_options(config: RunConfig, spec: BusSpec, clock: Clock) -> list[str]:
     """Command-line options of ``dualarm-hil target`` for this run."""
     keys = [*TARGET_KEYS, *(["gains"] if config.gains else []),
             *(["realtime_priority"] if config.realtime_priority else [])]
-    return ["--bus", spec.to_text(), *config.to_argv(keys), *clock.target_options()]
+    auth = ["--auth", "stdin"] if config.auth else []  # the key goes through its stdin pipe
+    return ["--bus", spec.to_text(), *config.to_argv(keys), *auth, *clock.target_options()]
 
 
 def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
                target: ManagedTarget | None, channel: str, babbler: Babbler | None,
-               gui: bool = False) -> Host:
+               gui: bool = False, auth_key: bytes | None = None) -> Host:
     """Plant, drive, resolvers, trajectory, faults and logs of the host, from the configuration."""
     from dualarm_hil.host.disturbance import plant_disturbances
     from dualarm_hil.host.drives import make_drive
@@ -122,7 +135,10 @@ def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
                         target=target, babbler=babbler)
     recorder = Recorder(TelemetryWriter(run_dir / "telemetry.csv"),
                         open_bus_log(run_dir, config.bus_log, channel, config.start_unix_s))
-    return Host(machine, bus, clock, plan, faults, recorder)
+    return Host(machine, bus, clock, plan, faults, recorder,
+                integrity=lambda rejects: HostIntegrity(
+                    rejects, plan.drive_mode, config.on_conflict,
+                    None if auth_key is None else SecOc(auth_key)))
 
 
 def _settle_s(config: RunConfig) -> float:
@@ -193,18 +209,32 @@ def summarize(config: RunConfig, host: Host | None, model: LinkTiming, wall_time
         babble_load_max=max((model.babble_load([f]) for f in host.faults.faults
                              if isinstance(f, Babble)), default=0.0),
         commands_discarded_stale=host.schedule.discarded_stale,
+        integrity=host.integrity.summary(),
         clock_overruns=host.clock.overruns,
     )
     return summary
 
 
 def _pass_failed(config: RunConfig, summary: dict[str, Any]) -> str | None:
-    limit = config.pass_max_rms_position_error_rad
-    if limit > 0:
-        worst = max(v for v in summary["rms_position_error_rad"] if v is not None)
-        if worst > limit:
-            return f"pass criterion failed: RMS position error {worst:.4g} rad > {limit:g} rad"
+    for key, limit, what in (
+        ("rms_position_error_rad", config.pass_max_rms_position_error_rad, "RMS position error"),
+        ("max_position_error_rad", config.pass_max_position_error_rad, "max position error"),
+    ):
+        values = [v for v in summary[key] if v is not None]
+        if limit > 0 and values and max(values) > limit:
+            return f"pass criterion failed: {what} {max(values):.4g} rad > {limit:g} rad"
     return None
+
+
+def _check_gains(config: RunConfig) -> None:
+    """A bad gain set is a configuration error here, before the target starts (exit 2)."""
+    from dualarm_hil.dsp_target.gains import ControllerError, load_gains
+
+    if config.gains:
+        try:
+            load_gains(config.gains)
+        except (ControllerError, OSError) as error:
+            raise ConfigError(str(error)) from None
 
 
 def _progress(ticks: int, enabled: bool, status: Callable[[], str]) -> Any:
@@ -224,55 +254,108 @@ def with_start_time(config: RunConfig) -> RunConfig:
 
 
 def execute_run(config: RunConfig, out: Path | None = None, progress: bool = True,
-                plot: bool = True, with_target: bool = True, gui: bool = False) -> RunResult:
+                plot: bool = True, with_target: bool = True, gui: bool = False,
+                force: bool = False) -> RunResult:
     """Run the bench once; never raises for a run-time failure (it is in the exit code)."""
     config = with_start_time(config.validate())
+    if config.auth and not with_target:
+        raise ConfigError("auth: a target started by hand cannot receive the run's key yet; "
+                          "use `dualarm-hil run --auth`")
+    if with_target:
+        _check_gains(config)
     spec = parse_bus(config)
     timing = link_timing(spec, config.period_s)
-    run_dir = new_run_dir(out, config.scenario)
+    try:
+        run_dir = new_run_dir(out, config.scenario, force)
+    except RunDirError as error:
+        raise ConfigError(str(error)) from None
     (run_dir / "config.toml").write_text(config.to_toml())
+    _warn_log_volume(config)
     write_summary(run_dir, summarize(config, None, timing, 0.0, "running", complete=False))
     started = time.perf_counter()
     host: Host | None = None
     target: ManagedTarget | None = None
     clock = make_clock(config.clock, timing, config.start_unix_s)
     babbler = clock.babble_processes(spec.to_text())
+    auth_key = new_key() if config.auth else None  # in memory and the target's stdin only
     exit_code, reason, complete = EXIT_OK, "completed", False
     try:
         with _stop_on_signals():
-            bus = open_bus(spec)
+            try:
+                bus = open_bus(spec)
+            except (can.CanError, OSError, ValueError) as error:
+                raise _BusStartError(f"cannot open bus {spec.to_text()}: {error}") from None
             try:
                 if with_target:
                     target = ManagedTarget(target_options(config, spec, clock),
                                            run_dir / "target.log",
-                                           ready_timeout_s=config.start_timeout_s)
+                                           ready_timeout_s=config.start_timeout_s,
+                                           secret=None if auth_key is None
+                                           else auth_key.hex().encode() + b"\n")
                     target.start()
                 host = build_host(config, bus, clock, run_dir, target, spec.channel, babbler,
-                                  gui)
+                                  gui, auth_key)
                 host.arm_target(timeout_s=config.start_timeout_s)
                 clock.warm_up(host)
-                exit_code, reason, complete = _loop(config, host, progress)
+                exit_code, reason, complete = _loop(config, host, progress, run_dir)
             finally:
                 if host is not None:
                     host.disarm_target()
                 bus.shutdown()
     except TargetNotResponding as error:
         exit_code, reason = EXIT_TARGET, f"target failed to start: {error}"
+    except _BusStartError as error:
+        exit_code, reason = EXIT_TARGET, str(error)
     except _Interrupted as error:
         exit_code, reason = 130, f"interrupted by {error}"
+    except OSError as error:  # a full disk, a file size limit: the run cannot go on
+        exit_code, reason, complete = EXIT_FAILED, f"run failed: {_one_line(error)}", False
+    except Exception as error:  # a plant or codec error: said in one line, never "completed"
+        exit_code, reason, complete = EXIT_FAILED, f"run failed: {_one_line(error)}", False
     finally:
+        ignored = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGTERM, signal.SIGINT)}
+        try:
+            summary = _finish(config, host, target, babbler, timing, started, run_dir, plot,
+                              exit_code, reason, complete)
+        finally:
+            for sig, handler in ignored.items():
+                signal.signal(sig, handler)
+    return RunResult(run_dir, summary["exit_code"], summary)
+
+
+def _one_line(error: BaseException) -> str:
+    text = " ".join(str(error).split())
+    return f"{type(error).__name__}: {text}" if text else type(error).__name__
+
+
+class _BusStartError(Exception):
+    """The bus could not be opened (exit 3)."""
+
+
+def _finish(config: RunConfig, host: Host | None, target: ManagedTarget | None,
+            babbler: Babbler | None, timing: LinkTiming, started: float, run_dir: Path,
+            plot: bool, exit_code: int, reason: str, complete: bool) -> dict[str, Any]:
+    """Stop the target, close the logs, write the final summary (and plots); the summary."""
+    try:
         if babbler is not None:
             babbler.stop_all()
+            babbler.stop_all()
+    finally:
         target_code = target.stop() if target is not None else None
+    try:
         _close_logs(host)
-        summary = summarize(config, host, timing, time.perf_counter() - started, reason, complete)
-        summary["target_exit_code"] = target_code
-        if complete and exit_code == EXIT_OK:
-            failed = _pass_failed(config, summary)
-            if failed:
-                exit_code, summary["exit_reason"] = EXIT_FAILED, failed
-        summary["exit_code"] = exit_code
-        title = f"{config.scenario} ({config.controller})"
+    except OSError as error:
+        if exit_code == EXIT_OK:
+            exit_code, reason, complete = EXIT_FAILED, f"run failed: {_one_line(error)}", False
+    summary = summarize(config, host, timing, time.perf_counter() - started, reason, complete)
+    summary["target_exit_code"] = target_code
+    if complete and exit_code == EXIT_OK:
+        failed = _pass_failed(config, summary)
+        if failed:
+            exit_code, summary["exit_reason"] = EXIT_FAILED, failed
+    summary["exit_code"] = exit_code
+    title = f"{config.scenario} ({config.controller})"
+    try:
         if host is not None and host.tick > 0:
             from dualarm_hil.host.tasks import task_for, task_results
             summary.update(task_results(task_for(config), run_dir, title, plot))
@@ -282,10 +365,25 @@ def execute_run(config: RunConfig, out: Path | None = None, progress: bool = Tru
         if plot and host is not None and host.tick > 0:
             from dualarm_hil.host.plots import plot_run
             plot_run(run_dir, title)
-    return RunResult(run_dir, exit_code, summary)
+    except OSError as error:  # e.g. the disk is full: the summary of the start stays
+        click.echo(f"dualarm-hil: error: cannot finish {run_dir}: {_one_line(error)}", err=True)
+    return summary
 
 
-def _loop(config: RunConfig, host: Host, progress: bool) -> tuple[int, str, bool]:
+def _warn_log_volume(config: RunConfig) -> None:
+    expected_mb = LOG_MB_PER_SIM_S * config.duration_s
+    if expected_mb > WARN_LOG_MB and not 0 < config.max_log_mb < expected_mb:
+        click.echo(f"dualarm-hil: warning: this run will write about {expected_mb:.0f} MB "
+                   f"({LOG_MB_PER_SIM_S:g} MB per simulated second); --max-log-mb caps it",
+                   err=True)
+
+
+def _log_mb(run_dir: Path) -> float:
+    return sum(entry.stat().st_size for entry in os.scandir(run_dir) if entry.is_file()) / 1e6
+
+
+def _loop(config: RunConfig, host: Host, progress: bool,
+          run_dir: Path | None = None) -> tuple[int, str, bool]:
     """Tick until the end; stop early at the safe state unless recovery is on."""
     ticks = config.ticks
     if config.realtime_priority:
@@ -306,6 +404,10 @@ def _loop(config: RunConfig, host: Host, progress: bool) -> tuple[int, str, bool
                 bar.update(100, tick)
             if host.in_safe_state and not config.recover:
                 return _safe_exit(host)
+            if (config.max_log_mb and run_dir is not None and tick % LOG_CHECK_TICKS == 0
+                    and _log_mb(run_dir) > config.max_log_mb):
+                return (EXIT_FAILED, f"log cap reached at tick {tick}: the run directory "
+                        f"passed {config.max_log_mb:g} MB (--max-log-mb)", False)
     if host.safe_state is not None:
         code, reason, _ = _safe_exit(host)
         return code, reason, True

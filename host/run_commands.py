@@ -15,6 +15,7 @@ from dualarm_hil.host.config import (
     CLOCK_NAMES,
     CONTROLLER_NAMES,
     DRIVE_MODE_NAMES,
+    ON_CONFLICT,
     STRUCTURE_NAMES,
     ConfigError,
     build_config,
@@ -69,10 +70,23 @@ def _run_options(command: Any) -> Any:
         click.option("--start-timeout", "start_timeout_s", type=float,
                      help="Seconds the target has to start and arm (default 15; slow machines "
                           "and emulators need more)."),
+        click.option("--auth/--no-auth", default=None,
+                     help="Authenticate every frame (SecOC style: AES-CMAC, 8 bytes, with a "
+                          "freshness value; a random key per run, handed to the target "
+                          "through a pipe). See the README's threat model."),
+        click.option("--on-conflict", type=click.Choice(ON_CONFLICT),
+                     help="What conflicting frames on the bus do: safe (the safe state, "
+                          "default) or count."),
         click.option("--recover/--no-recover", default=None,
                      help="Leave the safe state when the target answers again."),
-        click.option("--out", type=click.Path(path_type=Path),
-                     help="Run directory (default: a new folder under runs/)."),
+        click.option("--out", callback=_out_dir, metavar="DIR",
+                     help="Run directory, new or empty (default: a new folder under runs/). "
+                          "A run writes about 2.2 MB per simulated second (telemetry 1.3, "
+                          "bus log 0.9)."),
+        click.option("--force", is_flag=True, help="Write into a non-empty --out directory."),
+        click.option("--max-log-mb", "max_log_mb", type=float,
+                     help="End the run cleanly (exit 1) once its files pass this many MB "
+                          "(default: no cap; a warning above 1000 MB expected)."),
         click.option("--bus-log", "bus_log", metavar="FORMAT|FILE",
                      help="Bus-log format: log (candump -L, default), asc, blf, mf4; or a file "
                           "name in the run directory whose suffix gives it (can.blf)."),
@@ -89,15 +103,24 @@ def _run_options(command: Any) -> Any:
     return command
 
 
+def _out_dir(ctx: click.Context, param: click.Parameter, value: str | None) -> Path | None:
+    if value is None:
+        return None
+    if not value.strip():
+        raise click.BadParameter("an empty path is no directory", param_hint="--out")
+    return Path(value)
+
+
 def _execute(scenario: str, out: Path | None, plot: bool, as_json: bool,
              with_target: bool, overrides: dict[str, Any]) -> int:
     from dualarm_hil.host.run import execute_run, summary_table
 
     mcap, gui = bool(overrides.pop("mcap", False)), bool(overrides.pop("gui", False))
+    force = bool(overrides.pop("force", False))
     try:
         config = build_config(scenario, overrides)
         result = execute_run(config, out=out, progress=not as_json and sys.stderr.isatty(),
-                             plot=plot, with_target=with_target, gui=gui)
+                             plot=plot, with_target=with_target, gui=gui, force=force)
     except ConfigError as error:
         raise click.UsageError(str(error)) from error
     if mcap and result.summary.get("ticks"):

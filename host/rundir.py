@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -30,12 +31,38 @@ SUMMARY_KEYS = (
 )
 
 
-def new_run_dir(out: Path | None, scenario: str) -> Path:
-    """``out`` if given, else a new time-stamped folder under ``runs/``."""
+#: Longest scenario name part of a run directory's name.
+MAX_NAME_CHARS = 64
+
+
+class RunDirError(ValueError):
+    """The run directory cannot be used; the message says why, in one line."""
+
+
+def safe_name(scenario: str) -> str:
+    """``scenario`` as a file-name part: letters, digits, ``.-_`` only, no leading dots,
+    at most :data:`MAX_NAME_CHARS` characters ("scenario" if nothing is left)."""
+    cleaned = re.sub(r"[^A-Za-z0-9._-]+", "_", scenario).lstrip("._")[:MAX_NAME_CHARS]
+    return cleaned or "scenario"
+
+
+def new_run_dir(out: Path | None, scenario: str, force: bool = False) -> Path:
+    """``out`` if given (new or empty; non-empty only with ``force``), else a new
+    time-stamped folder under ``runs/`` named after the sanitized scenario."""
     if out is None:
         stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
-        out = RUNS_DIR / f"{stamp}-{scenario}-{os.getpid()}"
-    out.mkdir(parents=True, exist_ok=True)
+        out = RUNS_DIR / f"{stamp}-{safe_name(scenario)}-{os.getpid()}"
+    elif out.is_file() or (out.exists() and not out.is_dir()):
+        raise RunDirError(f"--out {out}: is a file, not a directory")
+    elif out.is_dir() and any(out.iterdir()) and not force:
+        raise RunDirError(f"--out {out}: directory is not empty (give --force to write into it)")
+    for parent in out.parents:
+        if parent.exists() and not parent.is_dir():
+            raise RunDirError(f"--out {out}: {parent} is a file, not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise RunDirError(f"--out {out}: {error.strerror}") from None
     return out
 
 

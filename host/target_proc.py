@@ -35,13 +35,15 @@ def target_command(options: Sequence[str]) -> list[str]:
     return [sys.executable, "-m", "dualarm_hil.dsp_target", *options]
 
 
-def start_target(options: Sequence[str], log_path: Path) -> subprocess.Popen[bytes]:
-    """Start the target; its stdout and stderr go to ``log_path``."""
+def start_target(options: Sequence[str], log_path: Path,
+                 secret: bytes | None = None) -> subprocess.Popen[bytes]:
+    """Start the target; its stdout and stderr go to ``log_path``; ``secret`` (the auth
+    key line) is written to its standard input, an inherited pipe, then closed."""
     log = log_path.open("ab")
     try:
-        return subprocess.Popen(
+        process = subprocess.Popen(
             target_command(options),
-            stdin=subprocess.DEVNULL,
+            stdin=subprocess.DEVNULL if secret is None else subprocess.PIPE,
             stdout=log,
             stderr=subprocess.STDOUT,
             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
@@ -50,6 +52,13 @@ def start_target(options: Sequence[str], log_path: Path) -> subprocess.Popen[byt
         )
     finally:
         log.close()
+    if secret is not None and process.stdin is not None:
+        try:
+            process.stdin.write(secret)
+            process.stdin.close()
+        except BrokenPipeError:  # the target exited at once: its log says why
+            pass
+    return process
 
 
 def stop_target(process: subprocess.Popen[bytes], timeout_s: float = 3.0) -> int | None:
@@ -74,8 +83,10 @@ class ManagedTarget:
     afterwards reach its socket.
     """
 
-    def __init__(self, options: Sequence[str], log_path: Path, ready_timeout_s: float = 20.0):
+    def __init__(self, options: Sequence[str], log_path: Path, ready_timeout_s: float = 20.0,
+                 secret: bytes | None = None):
         self.options = list(options)
+        self._secret = secret
         self.log_path = log_path
         self.ready_timeout_s = ready_timeout_s
         self.process: subprocess.Popen[bytes] | None = None
@@ -84,7 +95,7 @@ class ManagedTarget:
     def start(self) -> None:
         """Start the target and wait until it is ready (or has exited)."""
         ready_before = self._ready_lines()
-        self.process = start_target(self.options, self.log_path)
+        self.process = start_target(self.options, self.log_path, self._secret)
         self.starts += 1
         deadline = time.monotonic() + self.ready_timeout_s
         while time.monotonic() < deadline and self.alive():

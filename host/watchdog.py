@@ -35,6 +35,11 @@ class Watchdog:
             return True
         return False
 
+    def trip(self, tick: int, cause: str) -> None:
+        """Trip now for a reason of its own (e.g. conflicting frames on the bus)."""
+        if self.tripped_tick is None:
+            self.tripped_tick, self.cause = tick, cause
+
     @property
     def tripped(self) -> bool:
         """True while in the safe state."""

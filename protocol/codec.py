@@ -7,15 +7,19 @@ tuples, word lists) are re-exported here.
 
 Frames (11-bit IDs, lower = higher priority; lengths from the DBC)::
 
-    0x010 SYNC          5 B  tick                                  host -> target
+    0x010 SYNC         16 B  tick                                  host -> target
     0x020 COMMAND      48 B  tick, mode, 8 x current A | duty      target -> host
-    0x021 STATUS       24 B  tick, DSP cycles, state, 7 rejects    target -> host
+    0x021 STATUS       48 B  tick, DSP cycles, state, 11 rejects   target -> host
     0x030 SENSOR       48 B  tick, 8 x resolver counts (int32)     host -> target
     0x040 REFERENCE_A  64 B  tick, q_r, qd_r, qdd_r of joints 1-4  host -> target
     0x041 REFERENCE_B  64 B  same, joints 5-8                      host -> target
-    0x060 ARM           6 B  alive, command, controller, reset, drive mode
-    0x701 HEARTBEAT_HOST    4 B  alive, node id, state
-    0x702 HEARTBEAT_TARGET  4 B  alive, node id, state
+    0x060 ARM          20 B  alive, command, controller, reset, drive mode
+    0x701 HEARTBEAT_HOST   16 B  alive, node id, state
+    0x702 HEARTBEAT_TARGET 16 B  alive, node id, state
+
+Every frame ends in an 8-byte SecOC ``Mac`` (ARM and heartbeats also carry a 32-bit
+``Freshness``): padding to this codec, written and checked by :mod:`protocol.secoc`
+when authentication is on, zero otherwise.
 
 Decoding rejects with a typed :class:`~protocol.errors.FrameError`
 (:class:`UnknownIdError`, :class:`LengthError`, :class:`CrcError`,
@@ -88,8 +92,7 @@ def _message(name: str) -> Message:
 
 
 _DB = load_database()
-_REJECT_NAMES = ["RejectCrc", "RejectLength", "RejectUnknown", "RejectStale",
-                 "RejectRepeated", "RejectMissing", "RejectRange"]
+_REJECT_NAMES = [f"Reject{name.capitalize()}" for name in RejectCounters.STATUS_ORDER]
 
 _SYNC = FrameCodec(
     SyncFrame, [VALUE], {None: CompiledMessage(_message("SYNC")).expect(["Tick"])}
@@ -128,7 +131,9 @@ _COMMANDS = {
 }
 _COMMAND_DECODER = FrameCodec(CommandFrame, _COMMAND_FIELDS, _COMMAND_VARIANTS, mux_index=1)
 _STATUS = FrameCodec(
-    StatusFrame, [VALUE, VALUE, enum_field(TargetState), Field("record", 7, RejectCounters)],
+    StatusFrame,
+    [VALUE, VALUE, enum_field(TargetState),
+     Field("record", len(RejectCounters.STATUS_ORDER), RejectCounters)],
     {None: CompiledMessage(_message("STATUS")).expect(
         ["Tick", "DspCycles", "State", *_REJECT_NAMES]
     )},
@@ -244,7 +249,7 @@ def _encode_command_frame(frame: Sequence[Any]) -> Encoded:
 def encode_status(
     tick: int, dsp_cycles: int, state: TargetState | int, rejects: Sequence[int]
 ) -> Encoded:
-    """STATUS: tick echo, modelled DSP cycles, state, 7 reject counters (STATUS order)."""
+    """STATUS: tick echo, modelled DSP cycles, state, 11 reject counters (STATUS order)."""
     return _STATUS.encode((tick, dsp_cycles, state, rejects))
 
 

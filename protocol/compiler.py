@@ -134,6 +134,9 @@ def decode(data):
 """
 
 
+#: Signals of the SecOC trailer: padding to the codec, filled in by :mod:`protocol.secoc`.
+SECOC_SIGNALS = frozenset({"Mac", "Freshness"})
+
 class CompiledMessage:
     """One DBC message (or one multiplexer variant) compiled to a struct and range checks.
 
@@ -154,7 +157,8 @@ class CompiledMessage:
         signals = sorted(
             (
                 s for s in message.signals
-                if s.multiplexer_ids is None or mux_value in s.multiplexer_ids
+                if (s.multiplexer_ids is None or mux_value in s.multiplexer_ids)
+                and s.name not in SECOC_SIGNALS  # protocol.secoc writes them
             ),
             key=lambda s: s.start,
         )

@@ -11,7 +11,14 @@ Hierarchy (every class has a ``kind``, the name of its reject counter)::
     ├── SequenceError              a valid frame out of sequence
     │   ├── StaleError             "stale"    older than the last accepted one
     │   ├── RepeatedError          "repeated" same tick / alive counter again
-    │   └── MissingError           "missing"  expected for a tick, never arrived
+    │   ├── MissingError           "missing"  expected for a tick, never arrived
+    │   └── SequenceJumpError      "sequence" a jump beyond the counter's acceptance window
+    ├── ConflictError              "conflict" a second, different frame for an ID and counter,
+    │                                         a frame of my own ID I did not send, or a reply
+    │                                         before its request could have been answered
+    ├── AuthError                  "auth"     SecOC MAC or freshness value wrong
+    ├── RefusedError               "refused"  a valid frame that does not fit the state or the
+    │                                         run's configuration (ARM, COMMAND.Mode)
     ├── LayoutError                the DBC has a layout the fast codec cannot compile
     └── ConfigError (ValueError)   a bad configuration value (bus, schedule, scenario, CLI)
         └── InfeasibleScheduleError  the per-period frames do not fit the period
@@ -90,6 +97,33 @@ class MissingError(SequenceError):
     kind = "missing"
 
 
+class SequenceJumpError(SequenceError):
+    """A counter ahead of the last accepted one by more than the acceptance window
+    (AUTOSAR E2E MaxDeltaCounter); not trusted until confirmed by consistent frames."""
+
+    kind = "sequence"
+
+
+class ConflictError(ProtocolError):
+    """Two different frames claim the same ID and counter, or a frame of this node's own
+    ID arrives from someone else: a second sender is on the bus."""
+
+    kind = "conflict"
+
+
+class AuthError(ProtocolError):
+    """The frame's truncated MAC (SecOC) does not verify, or its freshness value is old."""
+
+    kind = "auth"
+
+
+class RefusedError(ProtocolError):
+    """A valid frame the receiver refuses in its state (an ARM while running, another
+    controller or drive mode than the run's, a COMMAND.Mode other than the armed one)."""
+
+    kind = "refused"
+
+
 class LayoutError(ProtocolError):
     """The DBC describes a layout the fast codec does not support."""
 
@@ -113,7 +147,7 @@ class InfeasibleScheduleError(ConfigError):
 class RejectCounters:
     """Rejected frames, counted by kind (the ``kind`` of the error that rejected them).
 
-    A process increments it with :meth:`count`; STATUS carries the seven counters
+    A process increments it with :meth:`count`; STATUS carries the eleven counters
     (saturated at 65535) through :meth:`status_counts` (also its iteration order), and
     a decoded STATUS holds them as a ``RejectCounters`` again.
     """
@@ -125,10 +159,15 @@ class RejectCounters:
     repeated: int = 0
     missing: int = 0
     range: int = 0
+    sequence: int = 0
+    conflict: int = 0
+    auth: int = 0
+    refused: int = 0
 
     #: Order of the counters in STATUS (RejectCrc ... RejectRange).
     STATUS_ORDER: ClassVar[tuple[str, ...]] = (
         "crc", "length", "unknown", "stale", "repeated", "missing", "range",
+        "sequence", "conflict", "auth", "refused",
     )
 
     def count(self, error: ProtocolError) -> None:

@@ -369,8 +369,13 @@ CLASSIC_HEADER_BYTES = 1 + 1
 SENSOR_BYTES_PER_JOINT = 4
 REFERENCE_BYTES_PER_JOINT = 12
 COMMAND_BYTES_PER_JOINT = 4
-#: STATUS body: DSP cycles (4), state (1), 7 reject counters (2 each).
-STATUS_BODY_BYTES = 4 + 1 + 7 * 2
+#: STATUS body: DSP cycles (4), state (1), 11 reject counters (2 each).
+STATUS_BODY_BYTES = 4 + 1 + 11 * 2
+#: SecOC trailer of every FD frame: the MAC truncated to 8 bytes (the tick is the
+#: freshness value of per-period frames). Always on the wire (zero when authentication is
+#: off), so the schedule and its load do not depend on ``--auth``. Classic frames have no
+#: room for it.
+FD_MAC_BYTES = 8
 #: COMMAND body besides the commands: drive mode (1).
 COMMAND_MODE_BYTES = 1
 _BASE_IDS = {"SYNC": 0x010, "COMMAND": 0x020, "STATUS": 0x021, "SENSOR": 0x030,
@@ -385,6 +390,7 @@ def _fd_kind(
     name: str, fixed: int, per_joint: int, joints: int, group: int
 ) -> list[tuple[str, int]]:
     """Frames of one kind: header + ``fixed`` bytes + at most ``group`` joints' data each."""
+    fixed += FD_MAC_BYTES
     if per_joint == 0:
         return [(name, _fd_length(FD_HEADER_BYTES + fixed))]
     capacity = (max(FD_PAYLOAD_LENGTHS) - FD_HEADER_BYTES - fixed) // per_joint
@@ -401,10 +407,10 @@ def _fd_kind(
 def schedule_frames(config: BusConfig) -> list[tuple[str, int, int]]:
     """``(name, can_id, payload_bytes)`` of every frame of one period, in bus (ID) order.
 
-    CAN FD: the DBC layout (for 8 joints SYNC 5, COMMAND 48, STATUS 24, SENSOR 48,
-    REFERENCE_A/B 64 bytes), each frame with CRC + 32-bit tick, REFERENCE split by
-    arm. Classic CAN: 8-byte frames with CRC + the tick's low byte, 6 data bytes each
-    (SYNC keeps the full tick in 5 bytes). Heartbeats (every 100 ms) and ARM (on
+    CAN FD: the DBC layout (for 8 joints SYNC 16, COMMAND 48, STATUS 48, SENSOR 48,
+    REFERENCE_A/B 64 bytes), each frame with CRC + 32-bit tick + the 8-byte SecOC MAC,
+    REFERENCE split by arm. Classic CAN: 8-byte frames with CRC + the tick's low byte, 6
+    data bytes each (SYNC keeps the full tick in 5 bytes). Heartbeats (every 100 ms) and ARM (on
     demand) are not per-period traffic and are left out.
     """
     joints = config.joints
@@ -413,7 +419,7 @@ def schedule_frames(config: BusConfig) -> list[tuple[str, int, int]]:
             ("SYNC", _fd_kind("SYNC", 0, 0, joints, joints)),  # tick only
             ("COMMAND", _fd_kind("COMMAND", COMMAND_MODE_BYTES, COMMAND_BYTES_PER_JOINT,
                                   joints, joints)),
-            ("STATUS", [("STATUS", _fd_length(FD_HEADER_BYTES + STATUS_BODY_BYTES))]),
+            ("STATUS", _fd_kind("STATUS", STATUS_BODY_BYTES, 0, joints, joints)),
             ("SENSOR", _fd_kind("SENSOR", 0, SENSOR_BYTES_PER_JOINT, joints, joints)),
             ("REFERENCE", _fd_kind("REFERENCE", 0, REFERENCE_BYTES_PER_JOINT, joints,
                                     JOINTS_PER_ARM)),

@@ -55,7 +55,7 @@ class BenchTask:
         scenario.write_text(self.config_toml)
         channel = self.channel or f"camp{uuid.uuid4().hex[:12]}"
         return [sys.executable, "-m", "dualarm_hil", "run", "--scenario", str(scenario),
-                "--bus", f"uvcan:{channel}", "--out", str(run_dir), "--no-plot"]
+                "--bus", f"uvcan:{channel}", "--out", str(run_dir), "--force", "--no-plot"]
 
 
 @dataclass(frozen=True)

@@ -98,7 +98,7 @@ def make_tasks(grid: Grid, forwarded: Sequence[str], out_dir: Path, sweep_id: st
         channel = f"sweep-{sweep_id}-{point.index:03d}"
         run_dir = out_dir / "points" / f"p{point.index:03d}"
         args = [sys.executable, "-m", "dualarm_hil", "run", *forwarded, "--bus", f"uvcan:{channel}",
-                "--out", str(run_dir), "--no-plot"]
+                "--out", str(run_dir), "--force", "--no-plot"]  # run.log is in it
         for spec in point.faults:
             args += ["--fault", spec]
         tasks.append(Task(point, tuple(args), channel, run_dir))

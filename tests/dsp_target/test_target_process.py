@@ -267,10 +267,15 @@ def test_in_process_arm_switches_controller_pid_then_computed_torque(loop) -> No
         assert list(command.commands) == expected_command(mirror, values, outputs)
     clipped = int(outputs[-1].saturated.sum())
     assert status.dsp_cycles == nominal_cycles(clipped, "pid", "pwm")
-    host.arm(codec.Controller.COMPUTED_TORQUE)
+    host.arm(codec.Controller.COMPUTED_TORQUE)  # while RUNNING: refused (issue 13)
+    pump(host, target)
+    assert target.rejects.refused == 1 and target.controller.kind == "pid"
+    host.arm(command=ArmCommand.DISARM)
+    host.arm(codec.Controller.COMPUTED_TORQUE)  # from DISARMED a switchable target switches
     pump(host, target)
     assert target.rejects.range == 0 and target.controller.kind == "computed-torque"
-    _, (command, status) = step(host, target, 0)
+    step(host, target, 0)  # charges the refused ARM, DISARM and ARM frames
+    _, (command, status) = step(host, target, 1)
     assert command.mode == DriveMode.CURRENT
     # the first tick after ARM (no previous count, clipped drives) differs by a few %
     expected = cycles_per_tick("computed-torque", N).cycles

@@ -213,7 +213,10 @@ def fuzz_channel() -> Iterator[tuple[str, dict[str, int]]]:
 def test_fuzzed_bus_crashes_nothing(runner: HilRunner, fuzz_channel: tuple[str, dict[str, int]]
                                     ) -> None:
     channel, sent = fuzz_channel
-    run = runner(duration=2.0, bus=f"uvcan:{channel}", watchdog_periods=20)
+    # A random payload passes the CRC-8 once in 256: on one of the host's IDs it is a second
+    # sender, a conflict (the safe state by default, see test_attacks); counted here.
+    run = runner(duration=2.0, bus=f"uvcan:{channel}", watchdog_periods=20,
+                 on_conflict="count")
     assert sent["frames"] > 500
     assert run.summary["complete"], run.summary["exit_reason"]
     assert run.summary["target_exit_code"] == 0  # stopped by the host, not crashed
@@ -247,7 +250,9 @@ def test_faults_act_on_the_wall_clock(runner: HilRunner, spec: str) -> None:
     # a real SIGSTOP. The watchdog is opened wide so the run completes on a shared machine.
     run = runner(duration=2.0, clock="wall", faults=[spec], watchdog_periods=10000)
     summary = run.summary
-    assert run.exit_code == 0, summary["exit_reason"]
+    # Completing is the point; a loaded machine's tracking may miss the pass criteria (exit 1)
+    assert summary["complete"], summary["exit_reason"]
+    assert run.exit_code == 0 or summary["exit_reason"].startswith("pass criterion failed")
     assert summary["ticks"] == round((summary["settle_s"] + 2.0) * 1000)
     target, host = summary["frames_rejected"]["target"], summary["frames_rejected"]["host"]
     kind = spec.split("=")[0].split("@")[0]

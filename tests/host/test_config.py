@@ -171,3 +171,12 @@ def test_faults_are_parsed_once_into_typed_values() -> None:
 
 def test_old_drive_name_ideal_is_read_as_current() -> None:
     assert config_from_mapping({"drive": "ideal"}).drive == "current"
+
+
+def test_every_shipped_scenario_has_pass_criteria() -> None:
+    from dualarm_hil.host.config import list_scenarios, load_scenario
+
+    for name in list_scenarios():
+        config = load_scenario(name)
+        assert 0 < config.pass_max_rms_position_error_rad < 1.0, name
+        assert 0 < config.pass_max_position_error_rad < 1.0, name  # tracking at 1 rad fails

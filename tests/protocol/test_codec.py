@@ -77,7 +77,7 @@ FRAMES: dict[str, st.SearchStrategy[Any]] = {
     "command-pwm": st.builds(CommandFrame, ticks, st.just(DriveMode.PWM), octet(f32(-1.0, 1.0))),
     "status": st.builds(
         StatusFrame, ticks, st.integers(0, 2**32 - 1), st.sampled_from(TargetState),
-        st.builds(RejectCounters, u16, u16, u16, u16, u16, u16, u16),
+        st.builds(RejectCounters, *[u16] * len(RejectCounters.STATUS_ORDER)),
     ),
     "arm": st.builds(
         ArmFrame, alives, st.sampled_from(ArmCommand), st.sampled_from(Controller),
@@ -90,8 +90,18 @@ FRAMES: dict[str, st.SearchStrategy[Any]] = {
 any_frame = st.one_of(*FRAMES.values())
 
 
+#: The SecOC trailer of an unauthenticated frame (protocol.secoc fills it when auth is on).
+NO_MAC = {"Mac": 0}
+NO_MAC_FRESHNESS = {"Mac": 0, "Freshness": 0}
+
+
 def signals_of(frame: Any) -> dict[str, Any]:
     """The cantools signal dict of a frame, written out independently of the codec."""
+    trailer = NO_MAC_FRESHNESS if isinstance(frame, ArmFrame | HeartbeatFrame) else NO_MAC
+    return _data_signals_of(frame) | trailer
+
+
+def _data_signals_of(frame: Any) -> dict[str, Any]:
     match frame:
         case SyncFrame(tick):
             return {"Tick": tick}
@@ -111,7 +121,8 @@ def signals_of(frame: Any) -> dict[str, Any]:
                 f"{name}_J{j + 1}": c for j, c in enumerate(commands)
             }
         case StatusFrame(tick, cycles, state, rejects):
-            names = ["Crc", "Length", "Unknown", "Stale", "Repeated", "Missing", "Range"]
+            names = ["Crc", "Length", "Unknown", "Stale", "Repeated", "Missing", "Range",
+                     "Sequence", "Conflict", "Auth", "Refused"]
             return {"Tick": tick, "DspCycles": cycles, "State": int(state)} | {
                 f"Reject{n}": v for n, v in zip(names, rejects, strict=True)
             }
@@ -162,7 +173,7 @@ def test_float64_inputs_round_to_float32_exactly_as_cantools(frame: ReferenceFra
 def test_cantools_encoded_frames_decode_with_the_fast_codec() -> None:
     message = DB.get_message_by_name("COMMAND")
     duties = {f"Duty_J{j}": 0.25 * (j - 4) for j in range(1, 9)}
-    signals = {"Crc": 0, "Tick": 77, "Mode": 1} | duties
+    signals = {"Crc": 0, "Tick": 77, "Mode": 1} | duties | NO_MAC
     payload = restamp(message.frame_id, DB.encode_message("COMMAND", signals))
     frame = codec.decode(message.frame_id, payload)
     assert frame == CommandFrame(77, DriveMode.PWM, tuple(0.25 * (j - 4) for j in range(1, 9)))
@@ -222,7 +233,7 @@ def test_crc_covers_the_data_id(sent: tuple[int, bytes], received_as: int) -> No
     ids=["truncated", "extended", "empty"],
 )
 def test_wrong_length_is_rejected(transform: Callable[[bytes], bytes]) -> None:
-    can_id, payload = codec.encode_status(1, 2, TargetState.ARMED, [0] * 7)
+    can_id, payload = codec.encode_status(1, 2, TargetState.ARMED, [0] * 11)
     with pytest.raises(LengthError, match="STATUS"):
         codec.decode(can_id, transform(payload))
 
@@ -254,8 +265,8 @@ BAD_ENCODES: dict[str, tuple[Callable[[], object], str]] = {
     "tick-overflow": (lambda: codec.encode_sync(2**32), "SYNC.Tick = 4294967296 outside"),
     "tick-negative": (lambda: codec.encode_sync(-1), "SYNC.Tick = -1 outside"),
     "tick-text": (lambda: codec.encode_sync("7"), "is not a number"),  # type: ignore[arg-type]
-    "state-unknown": (lambda: codec.encode_status(1, 0, 4, [0] * 7), "State = 4 outside [0, 3]"),
-    "reject-overflow": (lambda: codec.encode_status(1, 0, 0, [0, 65536] + [0] * 5),
+    "state-unknown": (lambda: codec.encode_status(1, 0, 4, [0] * 11), "State = 4 outside [0, 3]"),
+    "reject-overflow": (lambda: codec.encode_status(1, 0, 0, [0, 65536] + [0] * 9),
                         "RejectLength = 65536 outside"),
     "controller-unknown": (lambda: codec.encode_arm(1, ArmCommand.ARM, 4), "Controller = 4"),
     "alive-overflow": (lambda: codec.encode_arm(256, ArmCommand.ARM), "ARM.Alive = 256"),
@@ -301,7 +312,7 @@ BAD_DECODES: dict[str, tuple[tuple[int, bytes], str, str, bytes, str]] = {
                        struct.pack("<f", 150.0), "Current_J5 = 150.0 outside"),
     "duty-beyond-in-pwm": (codec.encode_command(1, 1, [0] * 8), "COMMAND", "Duty_J1",
                            struct.pack("<f", 50.0), "Duty_J1 = 50.0 outside [-1, 1]"),
-    "state-unknown": (codec.encode_status(1, 0, 0, [0] * 7), "STATUS", "State", b"\x09",
+    "state-unknown": (codec.encode_status(1, 0, 0, [0] * 11), "STATUS", "State", b"\x09",
                       "STATUS.State = 9 outside [0, 3]"),
     "arm-command": (codec.encode_arm(1, 1), "ARM", "Command", b"\x05", "ARM.Command = 5"),
     "node-mismatch": (codec.encode_heartbeat(1, NodeId.HOST, 0), "HEARTBEAT_HOST", "NodeId",

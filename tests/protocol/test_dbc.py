@@ -52,7 +52,7 @@ def test_hand_written_candump_fd_lines_decode_with_cantools() -> None:
     )
     lines = _cantools_decode(log).splitlines()
     assert len(lines) == 3
-    assert f"SYNC(Crc: {frames[0][1][0]}, Tick: 42 tick)" in lines[0]
+    assert f"SYNC(Crc: {frames[0][1][0]}, Tick: 42 tick, Mac: 0)" in lines[0]
     assert "COMMAND(" in lines[1]
     assert "Mode: PWM" in lines[1]
     assert "Duty_J8: 0.5" in lines[1]
@@ -67,7 +67,7 @@ def test_a_python_can_log_of_our_frames_decodes_with_cantools(tmp_path: Path) ->
         codec.encode_sensor(3, [-5, 0, 5, 10, 8096, -8096, 2**31 - 1, -(2**31)]),
         *codec.encode_references(3, [0.5] * 8, [-1.25] * 8, [100.0] * 8),
         codec.encode_sync(3),
-        codec.encode_status(3, 4321, TargetState.ARMED, [1, 0, 0, 0, 0, 0, 2]),
+        codec.encode_status(3, 4321, TargetState.ARMED, [1, 0, 0, 0, 0, 0, 2, 0, 5, 0, 0]),
     ]
     for k, encoded in enumerate(frames):
         writer.on_message_received(codec.to_can_message(encoded, timestamp=1700000000 + k / 1e3))
@@ -79,6 +79,7 @@ def test_a_python_can_log_of_our_frames_decodes_with_cantools(tmp_path: Path) ->
     assert "Count_J7: 2147483647 counts, Count_J8: -2147483648 counts" in lines[0]
     assert "QdRef_J5: -1.25 rad/s" in lines[2]
     assert "DspCycles: 4321 cycles, State: ARMED, RejectCrc: 1 frames" in lines[4]
+    assert "RejectConflict: 5 frames" in lines[4]
 
 
 def test_every_message_is_standard_can_fd_with_a_valid_length() -> None:

@@ -9,7 +9,9 @@ from hypothesis import strategies as st
 
 from dualarm_hil.protocol import e2e
 from dualarm_hil.protocol.errors import (
+    AuthError,
     ConfigError,
+    ConflictError,
     CrcError,
     InfeasibleScheduleError,
     LayoutError,
@@ -17,8 +19,10 @@ from dualarm_hil.protocol.errors import (
     MissingError,
     ProtocolError,
     RangeError,
+    RefusedError,
     RejectCounters,
     RepeatedError,
+    SequenceJumpError,
     StaleError,
     UnknownIdError,
 )
@@ -135,18 +139,87 @@ def test_guards_are_kept_per_id_with_their_own_width() -> None:
     assert guards.accept(0x10, 0) == 1
 
 
+# --------------------------------------------------------------------------- windows
+def test_a_far_future_counter_is_a_sequence_reject_and_does_not_move_the_guard() -> None:
+    guard = e2e.SequenceGuard(32, max_delta=1000)
+    guard.accept(10)
+    with pytest.raises(SequenceJumpError, match="jumps 100000 ahead"):
+        guard.accept(100010)
+    assert guard.last == 10
+    assert guard.accept(11) == 1  # the genuine sender goes on: no lock-out
+
+
+def test_a_jump_within_the_window_counts_the_lost_frames() -> None:
+    guard = e2e.SequenceGuard(32, max_delta=1000)
+    guard.accept(10)
+    assert guard.accept(1010) == 1000
+
+
+@pytest.mark.parametrize("confirm", [1, 3, 5], ids=lambda n: f"confirm-{n}")
+def test_a_new_sequence_is_trusted_after_n_consistent_frames(confirm: int) -> None:
+    guard = e2e.SequenceGuard(32, max_delta=100, confirm_frames=confirm)
+    guard.accept(0)
+    for k in range(confirm - 1):
+        with pytest.raises(SequenceJumpError):
+            guard.accept(50000 + k)
+    assert guard.accept(50000 + confirm - 1) > 100
+    assert guard.last == 50000 + confirm - 1
+    assert guard.accept(50000 + confirm) == 1
+
+
+def test_a_genuine_frame_between_jumps_restarts_the_confirmation() -> None:
+    guard = e2e.SequenceGuard(32, max_delta=100, confirm_frames=3)
+    guard.accept(0)
+    for k in range(1, 20):  # a forger's far-future frames interleaved with the genuine ones
+        with pytest.raises(SequenceJumpError):
+            guard.accept(90000 + k)
+        with pytest.raises(SequenceJumpError):
+            guard.accept(90000 + k)  # not consistent with itself: a repeat is no step
+        assert guard.accept(k) == 1
+
+
+def test_reset_forgets_the_candidate_sequence() -> None:
+    guard = e2e.SequenceGuard(8, max_delta=16, confirm_frames=2)
+    guard.accept(0)
+    with pytest.raises(SequenceJumpError):
+        guard.accept(100)
+    guard.reset()
+    assert guard.accept(101) == 1  # first value after a reset
+    with pytest.raises(StaleError):
+        guard.accept(100)
+
+
+def test_guards_use_the_window_of_their_counter_width() -> None:
+    guards = e2e.SequenceGuards({0x10: 32, 0x60: 8})
+    assert guards.guard(0x10).max_delta == e2e.MAX_DELTA_COUNTER_TICKS
+    assert guards.guard(0x60).max_delta == e2e.MAX_DELTA_COUNTER_ALIVE
+    unbounded = e2e.SequenceGuards({0x10: 32}, windowed=False)
+    assert unbounded.guard(0x10).max_delta == 2**31 - 1
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"max_delta": 0}, "max_delta = 0"), ({"max_delta": 128}, "max_delta = 128"),
+    ({"confirm_frames": 0}, "confirm_frames = 0"),
+], ids=["window-0", "window-half", "confirm-0"])
+def test_bad_windows_are_refused(kwargs: dict[str, int], message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        e2e.SequenceGuard(8, **kwargs)
+
+
 # --------------------------------------------------------------------------- counters
 def test_reject_counters_count_by_error_class() -> None:
     counters = RejectCounters()
     for error in (
         CrcError("x"), CrcError("y"), LengthError("x"), UnknownIdError("x"), RangeError("x"),
-        StaleError("x"), RepeatedError("x"), MissingError("x"),
+        StaleError("x"), RepeatedError("x"), MissingError("x"), SequenceJumpError("x"),
+        ConflictError("x"), ConflictError("y"), AuthError("x"), RefusedError("x"),
     ):
         counters.count(error)
     assert counters.as_dict() == {
         "crc": 2, "length": 1, "unknown": 1, "stale": 1, "repeated": 1, "missing": 1, "range": 1,
+        "sequence": 1, "conflict": 2, "auth": 1, "refused": 1,
     }
-    assert counters.total == 8
+    assert counters.total == 13
 
 
 @pytest.mark.parametrize(
@@ -161,4 +234,4 @@ def test_reject_counters_refuse_errors_that_are_not_frame_rejects(error: Protoco
 
 def test_status_counts_saturate_at_16_bits() -> None:
     counters = RejectCounters(crc=70000, range=3)
-    assert counters.status_counts() == (65535, 0, 0, 0, 0, 0, 3)
+    assert counters.status_counts() == (65535, 0, 0, 0, 0, 0, 3, 0, 0, 0, 0)

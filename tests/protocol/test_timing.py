@@ -227,37 +227,37 @@ def test_fd_schedule_is_the_dbc_layout() -> None:
 
 
 def test_default_fd_schedule_fits_with_margin() -> None:
-    # Worst-case stuffing, µs: SYNC 34 + 83/5 = 50.6, COMMAND and SENSOR 34 + 518/5 =
-    # 137.6 each, STATUS 34 + 278/5 = 89.6, REFERENCE_A/B 169.6 each -> 754.6 µs.
+    # Worst-case stuffing, µs: SYNC (16 B with the SecOC MAC) 34 + 193/5 = 72.6, COMMAND,
+    # STATUS (48 B) and SENSOR 34 + 518/5 = 137.6 each, REFERENCE_A/B 169.6 each -> 824.6 µs.
     worst = timing.check_feasible(BusConfig())
-    assert worst.bus_time_s == pytest.approx(754.6 * US)
-    assert worst.load == pytest.approx(0.7546)
-    # Without stuffing: 44.4 + 114.2 + 75.8 + 114.2 + 2 x 139.8 = 628.2 µs.
+    assert worst.bus_time_s == pytest.approx(824.6 * US)
+    assert worst.load == pytest.approx(0.8246)
+    # Without stuffing: 62.0 + 3 x 114.2 + 2 x 139.8 = 684.2 µs.
     nominal = timing.schedule_load(BusConfig(stuffing="none"))
-    assert nominal.bus_time_s == pytest.approx(628.2 * US)
-    assert "6 frames need 0.755 ms of bus time per 1.0 ms period at 1/5 Mbit/s CAN FD" in (
+    assert nominal.bus_time_s == pytest.approx(684.2 * US)
+    assert "6 frames need 0.825 ms of bus time per 1.0 ms period at 1/5 Mbit/s CAN FD" in (
         worst.summary()
     )
 
 
 def test_classic_schedule_carries_the_same_data_in_8_byte_frames() -> None:
     frames = timing.schedule_frames(BusConfig(fd=False))
-    assert len(frames) == 33
+    assert len(frames) == 34
     assert all(size <= 8 for _, _, size in frames)
-    assert len({can_id for _, can_id, _ in frames}) == 33
+    assert len({can_id for _, can_id, _ in frames}) == 34
     body = sum(size - 2 for name, _, size in frames if name != "SYNC")
-    assert body == 4 * 8 + 12 * 8 + (1 + 4 * 8) + (4 + 1 + 14)  # sensor, ref, command, status
+    assert body == 4 * 8 + 12 * 8 + (1 + 4 * 8) + (4 + 1 + 22)  # sensor, ref, command, status
 
 
 def test_classic_1_mbit_is_refused_with_the_numbers() -> None:
-    # 29 frames of 8 bytes x 135 µs, SYNC and the last COMMAND frame (5 bytes: 74 + 18 +
-    # 13 = 105 µs each), last STATUS (3 bytes: 85 µs), last SENSOR (4 bytes: 95 µs):
-    # 3915 + 210 + 85 + 95 = 4305 µs.
+    # 30 frames of 8 bytes x 135 µs; SYNC, the last COMMAND and the last STATUS frame (5
+    # bytes: 74 + 18 + 13 = 105 µs each); the last SENSOR (4 bytes: 95 µs):
+    # 4050 + 315 + 95 = 4460 µs.
     with pytest.raises(InfeasibleScheduleError) as raised:
         timing.check_feasible(BusConfig(fd=False))
     assert str(raised.value) == (
-        "needs 4.31 ms of bus time per 1.0 ms period at 1 Mbit/s classic "
-        "(33 frames, 431% load, worst-case stuffing)"
+        "needs 4.46 ms of bus time per 1.0 ms period at 1 Mbit/s classic "
+        "(34 frames, 446% load, worst-case stuffing)"
     )
 
 
@@ -282,7 +282,7 @@ def test_schedule_grows_with_the_joints() -> None:
     assert names == ["SYNC", "COMMAND", "STATUS", "SENSOR", "REFERENCE_A", "REFERENCE_B",
                      "REFERENCE_C"]
     four = {name: size for name, _, size in timing.schedule_frames(BusConfig(joints=4))}
-    assert four == {"SYNC": 5, "COMMAND": 24, "STATUS": 24, "SENSOR": 24, "REFERENCE": 64}
+    assert four == {"SYNC": 16, "COMMAND": 32, "STATUS": 48, "SENSOR": 32, "REFERENCE": 64}
 
 
 @pytest.mark.parametrize(
@@ -304,4 +304,4 @@ def test_bad_configurations_name_the_field(kwargs: dict[str, object], message: s
 def test_frame_times_of_encoded_frames() -> None:
     frames = [codec.encode_sync(1), codec.encode_sensor(1, range(8))]
     times = timing.frame_times_s(frames, BusConfig(stuffing="none"))
-    assert times == pytest.approx([44.4 * US, 114.2 * US])
+    assert times == pytest.approx([62.0 * US, 114.2 * US])
