@@ -129,11 +129,12 @@ def test_campaign_through_a_scheduler_survives_a_killed_worker(
     try:
         deadline = time.monotonic() + 120
         running: set[int] = set()
-        while time.monotonic() < deadline and not running and campaign.poll() is None:
+        killed_out: Path | None = None
+        while time.monotonic() < deadline and killed_out is None and campaign.poll() is None:
             running = descendants(victim.pid)  # the bench run (and its target) on worker a
+            killed_out = _arg_after(running, "--out")  # None until the child has exec'd
             time.sleep(0.05)
-        assert running, "worker a never ran a bench"
-        killed_out = Path(_arg_after(running, "--out"))
+        assert killed_out is not None, "worker a never ran a bench"
         assert len(_rows(out)) < 6
         victim.send_signal(signal.SIGKILL)
         stdout, stderr = campaign.communicate(timeout=240)
@@ -151,8 +152,8 @@ def test_campaign_through_a_scheduler_survives_a_killed_worker(
     assert "controller" in stdout and "adaptive" in stdout and "pid" in stdout
 
 
-def _arg_after(pids: set[int], flag: str) -> str:
-    """The value after ``flag`` on the command line of one of ``pids``."""
+def _arg_after(pids: set[int], flag: str) -> Path | None:
+    """The value after ``flag`` on the bench run command line among ``pids`` (None: none yet)."""
     for pid in pids:
         try:
             argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
@@ -160,8 +161,8 @@ def _arg_after(pids: set[int], flag: str) -> str:
             continue
         words = [a.decode() for a in argv]
         if flag in words and "run" in words:
-            return words[words.index(flag) + 1]
-    raise AssertionError(f"no bench run among {pids}")
+            return Path(words[words.index(flag) + 1])
+    return None
 
 
 @pytest.mark.hil
