@@ -34,9 +34,9 @@ TUNED = {e.label for e in CONTROLLERS if e.gains == DEFAULT_GAINS[e.controller]}
 def test_every_controller_stays_bounded_smooth_and_out_of_the_safe_state(
     quick: tuple[Path, dict[str, Any]],
 ) -> None:
-    """Each controller with its default (tuned) gains; the kept old sets are only run (the
-    ω = 10 PID leaves the 0.5 rad bound on D at 6 kg, the ω = 10 adaptive set chatters
-    above 1 %: the table reports it)."""
+    """Each controller with its default (tuned) gains; the other sets are only run (the
+    ω = 10 PID leaves the 0.5 rad bound on D at 6 kg, the ω = 10 adaptive set and the
+    derived reading chatter above 1 %: the table reports it)."""
     _, data = quick
     runs = data["runs"]
     assert len(runs) == len(available(CONTROLLERS)) * len(QUICK_SET)
