@@ -193,8 +193,8 @@ def _wrap_target(profile_path: Path | None, target_path: str | None, workdir: Pa
 
 def run(spec: dict[str, Any]) -> dict[str, Any]:
     """Execute the run of ``spec``; the figures (see the module docstring)."""
+    from dualarm_hil.host.config import build_config
     from dualarm_hil.host.run import execute_run
-    from dualarm_hil.host.run_commands import build_config
 
     config = build_config(spec.get("scenario", "paper-joint-4kg"), spec.get("overrides", {}))
     timer = TickTimer(config.ticks)
@@ -209,7 +209,7 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
                      spec.get("target_path"), Path(spec["result"]).parent,
                      spec.get("target_scheduling"))
     if spec.get("realtime_priority") or spec.get("host_cpus"):  # the target inherits them
-        from dualarm_hil.dsp_target.target import apply_scheduling
+        from dualarm_hil.common.scheduling import apply_scheduling
 
         for note in apply_scheduling(int(spec.get("realtime_priority", 0)),
                                      tuple(spec.get("host_cpus", ()))):

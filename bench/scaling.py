@@ -69,7 +69,7 @@ class CutPlant:
         from dualarm_hil.host.plant import reflected_inertia_kgm2
         from dualarm_hil.host.quiet_pybullet import pybullet as p
         from dualarm_hil.host.urdf import urdf_text
-        from dualarm_hil.protocol.parameters import GRAVITY_M_S2, neutral_pose_rad
+        from dualarm_hil.paper.parameters import GRAVITY_M_S2, neutral_pose_rad
 
         self.p = p
         self.n = n_joints

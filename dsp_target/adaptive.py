@@ -58,8 +58,8 @@ import numpy as np
 import numpy.typing as npt
 
 from dualarm_hil.dsp_target.gains import ControllerError, GainSet
+from dualarm_hil.paper.parameters import JOINTS_PER_ARM
 from dualarm_hil.protocol.frames import STRUCTURE_NAMES
-from dualarm_hil.protocol.parameters import JOINTS_PER_ARM
 
 F32 = np.float32
 FloatArray = npt.NDArray[np.float32]

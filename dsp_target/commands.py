@@ -19,8 +19,8 @@ from dualarm_hil.dsp_target.budget import (
     DspClock,
     cycles_per_tick,
 )
+from dualarm_hil.paper.parameters import DSP_CYCLE_S, JOINTS_PER_ARM, SAMPLING_PERIOD_S
 from dualarm_hil.protocol.frames import CONTROLLER_NAMES, DRIVE_MODE_NAMES, STRUCTURE_NAMES
-from dualarm_hil.protocol.parameters import DSP_CYCLE_S, JOINTS_PER_ARM, SAMPLING_PERIOD_S
 
 if TYPE_CHECKING:
     from dualarm_hil.dsp_target.controller import Controller

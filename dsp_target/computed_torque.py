@@ -20,7 +20,7 @@ import numpy.typing as npt
 
 from dualarm_hil.dsp_target.gains import ControllerError, GainSet
 from dualarm_hil.dsp_target.rne import ArmDynamics
-from dualarm_hil.protocol.parameters import N_JOINTS
+from dualarm_hil.paper.parameters import N_JOINTS
 
 F32 = np.float32
 FloatArray = npt.NDArray[np.float32]

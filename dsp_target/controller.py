@@ -163,7 +163,7 @@ def make_controller(
 
     ``gains`` is a GainSet, a gain-set name or a TOML path (None: :data:`DEFAULT_GAINS`).
     ``structure`` (adaptive only) is ``decentralized`` or ``full``; ``drive_mode`` is
-    ``current`` (alias ``ideal``) or ``pwm``. Drive limits default to protocol.parameters.
+    ``current`` (alias ``ideal``) or ``pwm``. Drive limits default to paper.parameters.
     """
     if kind not in KINDS:
         raise ControllerError(f"kind: {kind!r} is not one of {', '.join(KINDS)}")

@@ -16,8 +16,8 @@ A gain set is a TOML file in ``dsp_target/gains/`` (or any path) with these tabl
 | ``velocity``   | ``filter_cutoff_hz`` (0 = no filter)                                |
 
 plus optional top-level ``name`` and ``description``. A key left out takes its default:
-the adaptation scalars default to the paper's list (:data:`protocol.parameters.PAPER_GAINS`),
-ω and ξ to the reference model (:data:`protocol.parameters.REFERENCE_MODEL`). ``p_i1`` and
+the adaptation scalars default to the paper's list (:data:`paper.parameters.PAPER_GAINS`),
+ω and ξ to the reference model (:data:`paper.parameters.REFERENCE_MODEL`). ``p_i1`` and
 ``p_i2`` of eq. (31) are not given by the paper; they appear only in the products λ1·p_i1
 and λ2·p_i2, so they are redundant with λ1, λ2 and default to 1: λ1 and λ2 are then
 directly the integral (N·m/(rad·s)) and proportional (N·m/rad) gains of the P_I term
@@ -37,8 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dualarm_hil.protocol.named_files import list_names, resolve_named_toml
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.common.named_files import list_names, resolve_named_toml
+from dualarm_hil.paper.parameters import (
     JOINTS_PER_ARM,
     N_JOINTS,
     PAPER_GAINS,

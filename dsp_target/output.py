@@ -14,7 +14,7 @@ in A) and ``pwm`` (a voltage drive; the command is the duty). ``saturated[i]`` i
 joint i's command was clipped this tick; the law uses it for conditional integration
 (anti-windup: the gains of a saturated joint are not integrated on that tick).
 
-Drive limits default to ``protocol.parameters`` (``DRIVE_BUS_VOLTAGE_V``,
+Drive limits default to ``paper.parameters`` (``DRIVE_BUS_VOLTAGE_V``,
 ``drive_current_limit_a``), the same numbers the host's drives use.
 """
 
@@ -25,13 +25,13 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from dualarm_hil.protocol.frames import DRIVE_MODE_ALIASES, DRIVE_MODE_NAMES
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.paper.parameters import (
     DRIVE_BUS_VOLTAGE_V,
     drive_current_limit_a,
     motor,
     reduction,
 )
+from dualarm_hil.protocol.frames import DRIVE_MODE_ALIASES, DRIVE_MODE_NAMES
 
 F32 = np.float32
 FloatArray = npt.NDArray[np.float32]

@@ -1,7 +1,7 @@
 """Recursive Newton–Euler inverse dynamics of the two 4-joint arms, float32, on the target.
 
 The target's own dynamics code for computed torque: built from the paper's parameters
-(:mod:`protocol.parameters`: Table 1 masses, lengths, inertias; :data:`ARM_GEOMETRY`'s
+(:mod:`paper.parameters`: Table 1 masses, lengths, inertias; :data:`ARM_GEOMETRY`'s
 kinematics and link radius; gravity), never from PyBullet or host code. It is the
 *nominal* model: Table 1 values as printed (the plant's +6 % is unknown to it), no
 payload, and the reflected rotor inertias N²·Jm (datasheet values) on the diagonal.
@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.paper.parameters import (
     ARM_GEOMETRY,
     GRAVITY_M_S2,
     JOINTS_PER_ARM,

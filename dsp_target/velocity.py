@@ -23,7 +23,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from dualarm_hil.protocol.parameters import RESOLVER_COUNTS_PER_REV, reduction
+from dualarm_hil.paper.parameters import RESOLVER_COUNTS_PER_REV, reduction
 
 F32 = np.float32
 FloatArray = npt.NDArray[np.float32]

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from dualarm_hil.protocol.parameters import N_JOINTS
+from dualarm_hil.paper.parameters import N_JOINTS
 
 Vector = NDArray[np.float64]
 

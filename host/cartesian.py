@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from dualarm_hil.host import kinematics
 from dualarm_hil.host.telemetry import Telemetry
 from dualarm_hil.host.trajectories import BShapePath
-from dualarm_hil.protocol.parameters import JOINTS_PER_ARM
+from dualarm_hil.paper.parameters import JOINTS_PER_ARM
 
 Matrix = NDArray[np.float64]
 M_TO_MM = 1e3

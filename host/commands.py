@@ -19,7 +19,7 @@ import numpy as np
 
 from dualarm_hil.host.payload import PayloadType
 from dualarm_hil.host.urdf import ARM_NAMES, JOINT_AXES_XYZ, joint_name, link_inertia, urdf_text
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.paper.parameters import (
     GRAVITY_M_S2,
     INERTIA_UNCERTAINTY,
     JOINTS_PER_ARM,
@@ -70,7 +70,7 @@ def _payload_option(default: tuple[float, float]) -> Any:
 )
 @_payload_option((0.0, 0.0))
 def urdf(uncertainty_factor: float, payload_kg: tuple[float, float]) -> None:
-    """Print the robot's URDF (generated from protocol.parameters)."""
+    """Print the robot's URDF (generated from paper.parameters)."""
     click.echo(urdf_text(uncertainty_factor, payload_kg), nl=False)
 
 

@@ -29,9 +29,11 @@ from typing import Any
 
 import tomli_w
 
+from dualarm_hil.common.named_files import list_names, resolve_named_toml
 from dualarm_hil.host.clocks import CLOCK_NAMES
 from dualarm_hil.host.faults import Fault, FaultSpecError, parse_faults
 from dualarm_hil.host.payload import PayloadError, format_payload_kg, parse_payload_kg
+from dualarm_hil.paper.parameters import INERTIA_UNCERTAINTY, SAMPLING_PERIOD_S
 from dualarm_hil.protocol.codec import (
     CONTROLLER_NAMES,
     DRIVE_MODE_ALIASES,
@@ -39,8 +41,6 @@ from dualarm_hil.protocol.codec import (
     STRUCTURE_NAMES,
 )
 from dualarm_hil.protocol.errors import ConfigError
-from dualarm_hil.protocol.named_files import list_names, resolve_named_toml
-from dualarm_hil.protocol.parameters import INERTIA_UNCERTAINTY, SAMPLING_PERIOD_S
 
 if sys.version_info >= (3, 11):
     import tomllib

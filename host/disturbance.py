@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dualarm_hil.host import kinematics
-from dualarm_hil.protocol.parameters import JOINTS_PER_ARM, N_JOINTS
+from dualarm_hil.paper.parameters import JOINTS_PER_ARM, N_JOINTS
 
 Vector = NDArray[np.float64]
 SHAPES = ("step", "impulse")

@@ -15,7 +15,7 @@ Two drives:
 * :class:`PwmVoltageDrive` — duty → quantized duty → V = duty·V_bus, armature
   current from R, Kb·ω_m and, optionally, L; clamped at the current limit.
 
-Motor constants come from Table 2 (protocol.parameters); bus voltage, current limits,
+Motor constants come from Table 2 (paper.parameters); bus voltage, current limits,
 PWM resolution and inductance are ours (see the drives section there).
 """
 
@@ -28,8 +28,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from dualarm_hil.protocol.frames import DRIVE_MODE_ALIASES, DRIVE_MODE_NAMES
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.paper.parameters import (
     DRIVE_BUS_VOLTAGE_V,
     DRIVE_PWM_BITS,
     N_JOINTS,
@@ -37,6 +36,7 @@ from dualarm_hil.protocol.parameters import (
     motor,
     reduction,
 )
+from dualarm_hil.protocol.frames import DRIVE_MODE_ALIASES, DRIVE_MODE_NAMES
 
 Vector = NDArray[np.float64]
 

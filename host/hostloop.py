@@ -47,6 +47,7 @@ from dualarm_hil.host.rundir import ErrorStats
 from dualarm_hil.host.telemetry import TelemetryWriter
 from dualarm_hil.host.trajectories import Reference, Trajectory, smoothstep
 from dualarm_hil.host.watchdog import Watchdog
+from dualarm_hil.paper.parameters import DSP_CYCLE_S, N_JOINTS
 from dualarm_hil.protocol import codec
 from dualarm_hil.protocol.codec import (
     ArmCommand,
@@ -58,7 +59,6 @@ from dualarm_hil.protocol.codec import (
     TargetState,
 )
 from dualarm_hil.protocol.errors import ProtocolError, RejectCounters
-from dualarm_hil.protocol.parameters import DSP_CYCLE_S, N_JOINTS
 
 if TYPE_CHECKING:
     from dualarm_hil.host.plant import DualArmPlant

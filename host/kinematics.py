@@ -1,6 +1,6 @@
 """Forward, differential and inverse kinematics of one 4-joint arm (numpy).
 
-The layout is :data:`protocol.parameters.ARM_GEOMETRY` (see its docstring): J1 yaw
+The layout is :data:`paper.parameters.ARM_GEOMETRY` (see its docstring): J1 yaw
 about z, J2 and J3 pitch about y, J4 roll about x. J4 rolls about the axis the
 end effector lies on, so the end-effector *position* depends on q1..q3 only and
 its 3×3 position Jacobian is square (the B path is solved with it).
@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from dualarm_hil.protocol.parameters import ARM_GEOMETRY, TABLE_1_ARM
+from dualarm_hil.paper.parameters import ARM_GEOMETRY, TABLE_1_ARM
 
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]

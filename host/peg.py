@@ -66,7 +66,7 @@ from dualarm_hil.host.trajectories import (
     quintic_sequence_pieces,
     smoothstep,
 )
-from dualarm_hil.protocol.parameters import JOINTS_PER_ARM, N_JOINTS
+from dualarm_hil.paper.parameters import JOINTS_PER_ARM, N_JOINTS
 
 if TYPE_CHECKING:
     from dualarm_hil.host.trajectories import Trajectory

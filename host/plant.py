@@ -68,6 +68,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dualarm_hil.host.disturbance import Disturbance, total_torque_nm
+from dualarm_hil.host.payload import PayloadError, check_mass_kg
 from dualarm_hil.host.quiet_pybullet import pybullet as p
 from dualarm_hil.host.urdf import (
     RobotModelError,
@@ -75,7 +76,7 @@ from dualarm_hil.host.urdf import (
     payload_link_name,
     urdf_text,
 )
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.paper.parameters import (
     GRAVITY_M_S2,
     INERTIA_UNCERTAINTY,
     N_JOINTS,
@@ -112,8 +113,10 @@ def _per_joint(name: str, values: Sequence[float]) -> None:
 def _check_payload(arm: int, mass_kg: float) -> None:
     if arm not in (0, 1):
         raise PlantError(f"arm must be 0 (left) or 1 (right), got {arm}")
-    if not (math.isfinite(mass_kg) and mass_kg >= 0):
-        raise PlantError(f"payload of arm {arm} must be a finite mass >= 0 kg, got {mass_kg}")
+    try:
+        check_mass_kg(mass_kg)  # the one payload rule (host.payload)
+    except PayloadError as error:
+        raise PlantError(f"payload of arm {arm}: {error}") from None
 
 
 @dataclass(frozen=True)

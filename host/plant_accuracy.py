@@ -28,7 +28,7 @@ from dualarm_hil.host.plant import DualArmPlant, PlantConfig
 from dualarm_hil.host.resolver import Resolvers
 from dualarm_hil.host.sim import TickController
 from dualarm_hil.host.trajectories import make_trajectory
-from dualarm_hil.protocol.parameters import INERTIA_UNCERTAINTY, N_JOINTS, SAMPLING_PERIOD_S
+from dualarm_hil.paper.parameters import INERTIA_UNCERTAINTY, N_JOINTS, SAMPLING_PERIOD_S
 
 Vector = NDArray[np.float64]
 

@@ -36,7 +36,7 @@ from matplotlib.patches import Patch
 from numpy.typing import NDArray
 
 from dualarm_hil.host.telemetry import Telemetry
-from dualarm_hil.protocol.parameters import JOINTS_PER_ARM, drive_current_limit_a
+from dualarm_hil.paper.parameters import JOINTS_PER_ARM, drive_current_limit_a
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -26,8 +26,8 @@ from PIL import Image, ImageDraw, ImageFont
 
 from dualarm_hil.host import kinematics
 from dualarm_hil.host.telemetry import Telemetry
+from dualarm_hil.paper.parameters import JOINTS_PER_ARM
 from dualarm_hil.protocol.codec import TargetState
-from dualarm_hil.protocol.parameters import JOINTS_PER_ARM
 
 if sys.version_info >= (3, 11):
     import tomllib

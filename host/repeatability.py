@@ -40,7 +40,7 @@ from dualarm_hil.host.trajectories import (
     neutral_rad,
     quintic_sequence_pieces,
 )
-from dualarm_hil.protocol.parameters import JOINTS_PER_ARM
+from dualarm_hil.paper.parameters import JOINTS_PER_ARM
 
 Vector = NDArray[np.float64]
 M_TO_MM = 1e3

@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from dualarm_hil.protocol.parameters import N_JOINTS, RESOLVER_COUNTS_PER_REV, reduction
+from dualarm_hil.paper.parameters import N_JOINTS, RESOLVER_COUNTS_PER_REV, reduction
 
 Vector = NDArray[np.float64]
 Counts = NDArray[np.int64]

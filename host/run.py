@@ -41,9 +41,9 @@ from dualarm_hil.host.logformats import bus_log_file_name, open_bus_log
 from dualarm_hil.host.rundir import RunDirError, new_run_dir, write_summary
 from dualarm_hil.host.target_proc import Babbler, ManagedTarget
 from dualarm_hil.host.telemetry import TelemetryWriter
+from dualarm_hil.paper.parameters import DSP_CYCLE_S, N_JOINTS
 from dualarm_hil.protocol.bus import BusSpec, open_bus
 from dualarm_hil.protocol.codec import controller_named, drive_mode_named
-from dualarm_hil.protocol.parameters import DSP_CYCLE_S, N_JOINTS
 from dualarm_hil.protocol.secoc import SecOc, new_key
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_TARGET = 0, 1, 2, 3
@@ -387,7 +387,7 @@ def _loop(config: RunConfig, host: Host, progress: bool,
     """Tick until the end; stop early at the safe state unless recovery is on."""
     ticks = config.ticks
     if config.realtime_priority:
-        from dualarm_hil.dsp_target.target import apply_scheduling
+        from dualarm_hil.common.scheduling import apply_scheduling
 
         for note in apply_scheduling(config.realtime_priority, ()):
             click.echo(f"dualarm-hil host: {note}", err=True)

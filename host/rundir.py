@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dualarm_hil.protocol.parameters import N_JOINTS
+from dualarm_hil.paper.parameters import N_JOINTS
 
 RUNS_DIR = Path("runs")
 

@@ -39,7 +39,7 @@ from dualarm_hil.host.drives import REDUCTION, Drive
 from dualarm_hil.host.plant import DualArmPlant
 from dualarm_hil.host.resolver import Resolvers
 from dualarm_hil.host.trajectories import Trajectory
-from dualarm_hil.protocol.parameters import N_JOINTS
+from dualarm_hil.paper.parameters import N_JOINTS
 
 Vector = npt.NDArray[np.float64]
 

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dualarm_hil.host.drives import REDUCTION, Drive
-from dualarm_hil.protocol.parameters import N_JOINTS
+from dualarm_hil.paper.parameters import N_JOINTS
 
 if TYPE_CHECKING:
     from dualarm_hil.host.actuation import Brakes, CommandSchedule

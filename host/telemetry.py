@@ -27,7 +27,7 @@ from typing import IO
 import numpy as np
 from numpy.typing import NDArray
 
-from dualarm_hil.protocol.parameters import N_JOINTS
+from dualarm_hil.paper.parameters import N_JOINTS
 
 PER_JOINT = ("q_r", "q", "qd_r", "qd", "qd_est", "e", "cmd", "current")
 SCALARS_AFTER = ("latency_s", "late", "missing", "dsp_cycles", "target_state", "safe")

@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dualarm_hil.host import kinematics
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.paper.parameters import (
     JOINTS_PER_ARM,
     N_JOINTS,
     joint_limits_rad,

@@ -27,7 +27,7 @@ Decoding rejects with a typed :class:`~protocol.errors.FrameError`
 :class:`RangeError`. Field 0 of every frame tuple is its sequence counter (tick
 or alive counter), for :class:`protocol.e2e.SequenceGuards`.
 
-Joint indices are 0-based (0..7) as in :mod:`protocol.parameters`.
+Joint indices are 0-based (0..7) as in :mod:`paper.parameters`.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from typing import Any, Protocol
 
 from cantools.database.can import Message
 
+from dualarm_hil.paper.parameters import JOINTS_PER_ARM, N_JOINTS
 from dualarm_hil.protocol.compiler import (
     FLAG,
     VALUE,
@@ -76,7 +77,6 @@ from dualarm_hil.protocol.frames import (
     drive_mode_named,
     enum_name,
 )
-from dualarm_hil.protocol.parameters import JOINTS_PER_ARM, N_JOINTS
 
 __all__ = [
     "CONTROLLER_KINDS", "CONTROLLER_NAMES", "DRIVE_MODE_ALIASES", "DRIVE_MODE_NAMES",

@@ -42,8 +42,8 @@ from typing import Literal, NamedTuple
 
 import anycrc
 
+from dualarm_hil.paper.parameters import JOINTS_PER_ARM, N_JOINTS, SAMPLING_PERIOD_S
 from dualarm_hil.protocol.errors import ConfigError, InfeasibleScheduleError
-from dualarm_hil.protocol.parameters import JOINTS_PER_ARM, N_JOINTS, SAMPLING_PERIOD_S
 
 Stuffing = Literal["worst", "none", "exact"]
 STUFFING_MODES: tuple[Stuffing, ...] = ("worst", "none", "exact")

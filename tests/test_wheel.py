@@ -56,7 +56,8 @@ def test_wheel_holds_one_package_and_its_data(wheel: Path) -> None:
     assert top == {"dualarm_hil"}
     for data in ("dualarm_hil/scenarios/paper-joint-4kg.toml",
                  "dualarm_hil/protocol/dualarm.dbc",
-                 "dualarm_hil/dsp_target/gains/tuned.toml"):
+                 "dualarm_hil/dsp_target/gains/tuned.toml",
+                 "dualarm_hil/paper/parameters.py", "dualarm_hil/common/scheduling.py"):
         assert data in names
     assert not any(name.startswith("dualarm_hil/tools/vcan_vm") for name in names)
 
@@ -69,7 +70,7 @@ def test_installed_cli_runs_a_shipped_scenario(venv: Path, tmp_path: Path) -> No
     assert (out / "summary.json").is_file()
     listed = _run([str(venv / "bin" / "python"), "-c",
                    "import importlib.util as u; print([m for m in ('host', 'tools', 'protocol',"
-                   " 'dsp_target') if u.find_spec(m)])"], cwd=tmp_path)
+                   " 'dsp_target', 'paper', 'common') if u.find_spec(m)])"], cwd=tmp_path)
     assert listed.stdout.strip() == "[]"
 
 

@@ -136,7 +136,7 @@ class Result:
 
 
 def _current_limits() -> np.ndarray:
-    from dualarm_hil.protocol.parameters import N_JOINTS, drive_current_limit_a
+    from dualarm_hil.paper.parameters import N_JOINTS, drive_current_limit_a
 
     return np.array([drive_current_limit_a(j) for j in range(N_JOINTS)])
 

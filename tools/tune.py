@@ -136,7 +136,7 @@ class Runner:
         from dualarm_hil.host.resolver import Resolvers
         from dualarm_hil.host.sim import simulate
         from dualarm_hil.host.trajectories import make_trajectory
-        from dualarm_hil.protocol.parameters import DRIVE_INDUCTANCE_H
+        from dualarm_hil.paper.parameters import DRIVE_INDUCTANCE_H
 
         plant = self._plant(scenario)
         plant.reset()
@@ -167,7 +167,7 @@ def scale_rates(gains: GainSet, factor: float) -> GainSet:
 # =========================================================================== metrics
 def command_full_scale(drive: str, n_joints: int = 8) -> np.ndarray:
     """Full scale of the command per joint: the current limit (A) or duty 1."""
-    from dualarm_hil.protocol.parameters import drive_current_limit_a
+    from dualarm_hil.paper.parameters import drive_current_limit_a
 
     if drive == "pwm":
         return np.ones(n_joints)
@@ -298,7 +298,7 @@ class AdaptiveSpace(Space):
         self.reading = reading
 
     def gains(self, base: GainSet, values: dict[str, float]) -> GainSet:
-        from dualarm_hil.protocol.parameters import PAPER_GAINS
+        from dualarm_hil.paper.parameters import PAPER_GAINS
 
         omega, xi = values["omega_rad_s"], values["xi"]
         rates = {name: getattr(PAPER_GAINS, name) * 10.0 ** values[f"log_{g}"]

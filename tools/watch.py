@@ -27,6 +27,7 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
+from dualarm_hil.paper.parameters import JOINTS_PER_ARM, N_JOINTS
 from dualarm_hil.protocol import codec
 from dualarm_hil.protocol.codec import (
     CommandFrame,
@@ -39,7 +40,6 @@ from dualarm_hil.protocol.codec import (
     TargetState,
 )
 from dualarm_hil.protocol.errors import ProtocolError, RejectCounters
-from dualarm_hil.protocol.parameters import JOINTS_PER_ARM, N_JOINTS
 from dualarm_hil.protocol.timing import BusConfig
 
 LOAD_WINDOW_S = 1.0

@@ -308,7 +308,7 @@ class CampaignSpec:
 # --------------------------------------------------------------------------- parsing
 def resolve_campaign_path(name_or_path: str | Path) -> Path:
     """A shipped campaign name (``campaigns/NAME.toml``) or a path to a TOML file."""
-    from dualarm_hil.protocol.named_files import resolve_named_toml
+    from dualarm_hil.common.named_files import resolve_named_toml
 
     return resolve_named_toml(name_or_path, CAMPAIGN_DIR, "campaign", CampaignSpecError)
 

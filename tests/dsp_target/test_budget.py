@@ -17,8 +17,6 @@ from dualarm_hil.dsp_target.budget import (
     CycleCount,
     DspClock,
     OpCount,
-    ScalarReference,
-    Tally,
     compute_ops,
     cycles_per_tick,
     database_message,
@@ -27,6 +25,7 @@ from dualarm_hil.dsp_target.budget import (
     rx_frame_ops,
     shortest_period_s,
 )
+from dualarm_hil.dsp_target.budget_reference import ScalarReference, Tally
 from dualarm_hil.dsp_target.controller import make_controller
 from dualarm_hil.dsp_target.gains import load_gains
 from dualarm_hil.tools.cli import main

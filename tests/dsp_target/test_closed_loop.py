@@ -17,7 +17,7 @@ from dualarm_hil.host.plant import DualArmPlant, PlantConfig
 from dualarm_hil.host.resolver import Resolvers
 from dualarm_hil.host.sim import SimResult, simulate
 from dualarm_hil.host.trajectories import make_trajectory
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.paper.parameters import (
     DRIVE_INDUCTANCE_H,
     INERTIA_UNCERTAINTY,
     SAMPLING_PERIOD_S,

@@ -9,7 +9,7 @@ import pytest
 
 from dualarm_hil.dsp_target.controller import make_controller
 from dualarm_hil.dsp_target.gains import ControllerError, GainSet, InitialGains
-from dualarm_hil.protocol.parameters import motor, reduction
+from dualarm_hil.paper.parameters import motor, reduction
 
 F32 = np.float32
 TS = 0.001

@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from dualarm_hil.dsp_target.gains import GainsError, gains_from_mapping, list_gain_sets, load_gains
-from dualarm_hil.protocol.parameters import PAPER_GAINS, REFERENCE_MODEL
+from dualarm_hil.paper.parameters import PAPER_GAINS, REFERENCE_MODEL
 
 
 def test_paper_set_is_the_papers_list() -> None:

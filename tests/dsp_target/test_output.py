@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dualarm_hil.dsp_target.output import OutputStage, normalize_drive_mode
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.paper.parameters import (
     DRIVE_BUS_VOLTAGE_V,
     drive_current_limit_a,
     motor,

@@ -11,13 +11,13 @@ import can
 import numpy as np
 import pytest
 
+from dualarm_hil.common.scheduling import apply_scheduling
 from dualarm_hil.dsp_target.controller import make_controller
 from dualarm_hil.dsp_target.target import (
     Target,
     TargetConfig,
     TargetConfigError,
     _collector_off,
-    apply_scheduling,
 )
 from dualarm_hil.host.resolver import Resolvers
 from dualarm_hil.host.trajectories import make_trajectory

@@ -18,10 +18,10 @@ from dualarm_hil.host.linktiming import LinkTiming, link_timing
 from dualarm_hil.host.plant import DualArmPlant, PlantConfig
 from dualarm_hil.host.resolver import Resolvers
 from dualarm_hil.host.trajectories import make_trajectory
+from dualarm_hil.paper.parameters import N_JOINTS
 from dualarm_hil.protocol import codec
 from dualarm_hil.protocol.bus import BusSpec
 from dualarm_hil.protocol.codec import Controller, DriveMode, NodeId, TargetState
-from dualarm_hil.protocol.parameters import N_JOINTS
 
 COMMAND_A = 0.25  # the fake target's command, A on every joint
 

@@ -10,7 +10,7 @@ import pytest
 from dualarm_hil.host.cartesian import cartesian_summary
 from dualarm_hil.host.telemetry import Telemetry, TelemetryWriter
 from dualarm_hil.host.trajectories import BShapePath
-from dualarm_hil.protocol.parameters import N_JOINTS
+from dualarm_hil.paper.parameters import N_JOINTS
 
 
 def _telemetry(tmp_path: Path, path: BShapePath, q_offset_rad: np.ndarray) -> Telemetry:

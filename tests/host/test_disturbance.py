@@ -8,7 +8,7 @@ import pytest
 from dualarm_hil.host import kinematics
 from dualarm_hil.host.disturbance import Disturbance, DisturbanceSpecError, parse_disturbance
 from dualarm_hil.host.plant import DualArmPlant, PlantConfig
-from dualarm_hil.protocol.parameters import neutral_pose_rad
+from dualarm_hil.paper.parameters import neutral_pose_rad
 
 NEUTRAL = np.array(neutral_pose_rad())
 

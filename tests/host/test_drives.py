@@ -14,7 +14,7 @@ from dualarm_hil.host.drives import (
     UnknownDriveModeError,
     make_drive,
 )
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.paper.parameters import (
     DRIVE_BUS_VOLTAGE_V,
     DRIVE_CURRENT_LIMIT_A,
     N_JOINTS,

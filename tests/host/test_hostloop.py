@@ -10,8 +10,8 @@ import pytest
 
 from dualarm_hil.host.clocks import VirtualClock
 from dualarm_hil.host.hostloop import Host
+from dualarm_hil.paper.parameters import DSP_CYCLE_S
 from dualarm_hil.protocol import codec
-from dualarm_hil.protocol.parameters import DSP_CYCLE_S
 from tests.host.fakes import COMMAND_A, FakeBus, FakeTarget, FakeTargetControl, make_host, timing
 
 

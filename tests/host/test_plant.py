@@ -10,7 +10,7 @@ import pytest
 
 from dualarm_hil.host import kinematics
 from dualarm_hil.host.plant import DualArmPlant, JointState, PlantConfig, PlantError, RobotModel
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.paper.parameters import (
     GRAVITY_M_S2,
     JOINTS_PER_ARM,
     N_JOINTS,

@@ -13,7 +13,7 @@ from pathlib import Path
 import pybullet as p
 import pytest
 
-from dualarm_hil.protocol.parameters import N_JOINTS, RESOLVER_COUNTS_PER_REV, reduction
+from dualarm_hil.paper.parameters import N_JOINTS, RESOLVER_COUNTS_PER_REV, reduction
 
 COMMAND = str(Path(sys.executable).parent / "dualarm-hil")
 

@@ -10,7 +10,7 @@ import pytest
 from dualarm_hil.dsp_target.controller import make_controller
 from dualarm_hil.host.plant import DualArmPlant, PlantConfig
 from dualarm_hil.host.plant_accuracy import LoopSetup, scheme_errors_rad
-from dualarm_hil.protocol.parameters import N_JOINTS, joint_limits_rad, neutral_pose_rad
+from dualarm_hil.paper.parameters import N_JOINTS, joint_limits_rad, neutral_pose_rad
 
 NEUTRAL = np.array(neutral_pose_rad())
 

@@ -14,7 +14,7 @@ from dualarm_hil.host.resolver import (
     counts_to_joint_rad,
     joint_rad_to_counts,
 )
-from dualarm_hil.protocol.parameters import N_JOINTS, neutral_pose_rad
+from dualarm_hil.paper.parameters import N_JOINTS, neutral_pose_rad
 
 GEAR = [100, 80, 200, 75, 100, 80, 200, 75]
 NEUTRAL = np.array(neutral_pose_rad())

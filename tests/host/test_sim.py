@@ -14,7 +14,7 @@ from dualarm_hil.host.plant import DualArmPlant, PlantConfig
 from dualarm_hil.host.resolver import Resolvers, joint_rad_to_counts
 from dualarm_hil.host.sim import SimError, simulate
 from dualarm_hil.host.trajectories import make_trajectory
-from dualarm_hil.protocol.parameters import N_JOINTS
+from dualarm_hil.paper.parameters import N_JOINTS
 
 PERIOD_S = 0.001
 SUBSTEPS = 4

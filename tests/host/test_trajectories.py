@@ -24,7 +24,7 @@ from dualarm_hil.host.trajectories import (
     trapezoid_move_knots,
     velocity_profile_pieces,
 )
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.paper.parameters import (
     ARM_GEOMETRY,
     N_JOINTS,
     joint_limits_rad,

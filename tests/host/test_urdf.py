@@ -1,4 +1,4 @@
-"""The generated URDF: structure from protocol.parameters, kinematics as host.kinematics."""
+"""The generated URDF: structure from paper.parameters, kinematics as host.kinematics."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from dualarm_hil.host.urdf import (
     payload_link_name,
     urdf_text,
 )
-from dualarm_hil.protocol.parameters import (
+from dualarm_hil.paper.parameters import (
     ARM_GEOMETRY,
     JOINTS_PER_ARM,
     N_JOINTS,

@@ -1,6 +1,6 @@
 """Shipped TOML files chosen by name, or any TOML file by path (gain sets, scenarios).
 
-In ``protocol`` because both the host (scenarios) and the target (gain sets) use it,
+In ``common`` because both the host (scenarios) and the target (gain sets) use it,
 and the target must not import host code.
 """
 
@@ -22,7 +22,9 @@ def resolve_named_toml(name_or_path: str | Path, directory: Path, key: str,
     shipped names.
     """
     path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
+    # A folder is never the TOML file meant (the repository has a folder ``paper/`` and a
+    # gain set ``paper``): only a .toml name or an existing file is taken as a path.
+    if path.suffix == ".toml" or path.is_file():
         if not path.is_file():
             raise error(f"{key}: no such file {str(name_or_path)!r}")
         return path

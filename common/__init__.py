@@ -1,0 +1,1 @@
+"""Small helpers both processes use (scheduling, shipped TOML files by name)."""
