@@ -22,6 +22,7 @@ from dualarm_hil.paper.parameters import N_JOINTS
 from dualarm_hil.protocol import codec
 from dualarm_hil.protocol.bus import BusSpec
 from dualarm_hil.protocol.codec import Controller, DriveMode, NodeId, TargetState
+from dualarm_hil.protocol.errors import RejectCounters
 
 COMMAND_A = 0.25  # the fake target's command, A on every joint
 
@@ -53,8 +54,8 @@ class FakeTarget:
             return []
         return [codec.to_can_message(codec.encode_command(tick, DriveMode.CURRENT,
                                                           [COMMAND_A] * N_JOINTS)),
-                codec.to_can_message(codec.encode_status(tick, self.cycles,
-                                                         TargetState.RUNNING, (0,) * 7))]
+                codec.to_can_message(codec.encode_status(
+                    tick, self.cycles, TargetState.RUNNING, RejectCounters().status_counts()))]
 
 
 class FakeBus(can.BusABC):
