@@ -21,8 +21,10 @@ import gc
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import AbstractContextManager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar, Protocol
+
+from dualarm_hil.protocol.uvcan import batch_of
 
 if TYPE_CHECKING:
     import can
@@ -41,6 +43,10 @@ VIRTUAL_TARGET_SYNC_TIMEOUT_S = 30.0
 WALL_PLANT_MARGIN_S = 0.25e-3
 #: The wall clock sleeps until this long before a deadline, then spins.
 WALL_SPIN_S = 0.4e-3
+#: The wall clock's host lost a period when it began it this share of a period late.
+HOST_LOST_SHARE = 0.5
+#: Lost ticks remembered (the watchdog asks about the current one).
+LOST_TICKS_KEPT = 16
 #: Longest single wait on the bus (s), so the loop re-checks its conditions.
 RECV_SLICE_S = 0.05
 
@@ -56,8 +62,6 @@ class Exchange(Protocol):
     def next_downlink_due_s(self) -> float | None: ...
     def awaiting_replies(self) -> bool: ...
     def waiting_pointless(self) -> bool: ...
-    def earliest_awaited_sync_end_s(self) -> float | None: ...
-    def substeps_starting_before(self, t_k_s: float, limit_s: float) -> int: ...
     def receive_measured(self, msg: can.Message, now_s: float, tick: int,
                          record: TickRecord) -> None: ...
     def receive_modelled(self, msg: can.Message, tick: int, record: TickRecord,
@@ -93,8 +97,12 @@ class Clock(Protocol):
     def host_frame_ends_s(self, babblers: Sequence[Babble], t_k_s: float) -> list[float]:
         """Due time of SENSOR, REF_A, REF_B, SYNC from t_k (end of each on the bus)."""
 
-    def before_replies(self, host: Exchange, t_k_s: float) -> int:
-        """Deliver what goes out before the replies; the sub-steps to step meanwhile."""
+    def before_replies(self, host: Exchange, t_k_s: float) -> None:
+        """Deliver what goes out before the replies."""
+
+    def host_lost_period(self, tick: int) -> bool:
+        """The host itself began period ``tick`` too late for a reply in time (its own
+        scheduling): the watchdog does not count it against the target."""
 
     def collect_replies(self, host: Exchange, tick: int, record: TickRecord) -> None:
         """Take the target's frames of this period into ``record``."""
@@ -145,15 +153,13 @@ class VirtualClock:
     def host_frame_ends_s(self, babblers: Sequence[Babble], t_k_s: float) -> list[float]:
         return self.timing.host_frame_ends_s(babblers, t_k_s)
 
-    def before_replies(self, host: Exchange, t_k_s: float) -> int:
-        """Every host frame of the period goes out; then step the sub-steps that start
-        before any reply can take effect (its SYNC's end + COMMAND's wire time; compute
-        time, babble and fault delays only add to it), in parallel with the target."""
-        host.deliver_until(t_k_s + host.period_s)
-        earliest_s = host.earliest_awaited_sync_end_s()
-        if earliest_s is None:
-            return 0
-        return host.substeps_starting_before(t_k_s, earliest_s + self.timing.command_wire_s)
+    def before_replies(self, host: Exchange, t_k_s: float) -> None:
+        """Every host frame of the period goes out (one datagram on uvcan)."""
+        with batch_of(host.bus):
+            host.deliver_until(t_k_s + host.period_s)
+
+    def host_lost_period(self, tick: int) -> bool:
+        return False  # lock-step has no schedule to lose
 
     def collect_replies(self, host: Exchange, tick: int, record: TickRecord) -> None:
         """Wait until every awaited SYNC(j) has had its real COMMAND(j) and STATUS(j),
@@ -206,6 +212,7 @@ class WallClock:
     _epoch0: float = 0.0
     overruns: int = 0
     start_unix_s: float = 0.0  # the run's start, recorded; stamps are real time
+    _lost_ticks: set[int] = field(default_factory=set)
     # The bus buffers frames for a stopped process; it reads them when it resumes.
     drops_frames_to_stalled_target: ClassVar[bool] = False
     # Stamps are real times: the run starts now.
@@ -242,8 +249,12 @@ class WallClock:
         if self._t0 == 0.0:
             self.start()
         t_k = self._t0 + tick * self.period_s
-        if time.perf_counter() > t_k + self.period_s:
+        behind_s = time.perf_counter() - t_k
+        if behind_s > self.period_s:
             self.overruns += 1
+        if behind_s > HOST_LOST_SHARE * self.period_s:
+            self._lost_ticks.add(tick)
+            self._lost_ticks.discard(tick - LOST_TICKS_KEPT)
         _sleep_until(t_k)
 
     def now_s(self) -> float:
@@ -253,8 +264,16 @@ class WallClock:
     def host_frame_ends_s(self, babblers: Sequence[Babble], t_k_s: float) -> list[float]:
         return [0.0] * self.frame_count
 
-    def before_replies(self, host: Exchange, t_k_s: float) -> int:
-        return 0  # frames go out as their time comes, while the replies are taken
+    def before_replies(self, host: Exchange, t_k_s: float) -> None:
+        """The period's frames due now go out together (one datagram on uvcan); delayed
+        ones as their time comes, while the replies are taken."""
+        with batch_of(host.bus):
+            host.deliver_until(self.now_s())
+
+    def host_lost_period(self, tick: int) -> bool:
+        """Period ``tick`` began more than half a period after t_k: SYNC(k) went out too
+        late for COMMAND(k) to be expected in time."""
+        return tick in self._lost_ticks
 
     def collect_replies(self, host: Exchange, tick: int, record: TickRecord) -> None:
         """Take what arrives until the window closes (shortly before SYNC(k+1)),

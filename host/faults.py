@@ -206,6 +206,7 @@ class FrameVerdict:
     message: can.Message | None  # None: lost
     delay_s: float = 0.0
     corrupted: bool = False
+    reorder: bool = False  # the delay may let the sender's later frames overtake this one
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -261,15 +262,33 @@ class TickFault(Fault):
 
 
 # --------------------------------------------------------------------------- frame kinds
+_FLAG_WORDS = {"1": True, "yes": True, "on": True, "true": True,
+               "0": False, "no": False, "off": False, "false": False}
+
+
+def _flag(spec: str, value: str) -> bool:
+    if value not in _FLAG_WORDS:
+        raise _fail(spec, f"reorder={value!r} is not one of 1, 0, yes, no, on, off")
+    return _FLAG_WORDS[value]
+
+
+#: Keys of the delaying kinds: a delayed frame delays the sender's frames queued behind it
+#: (CAN: one node's frames leave in order), unless ``reorder=1``.
+_DELAY_KEYS: dict[str, tuple[str, KeyParser]] = {
+    **FrameFault.keys, "reorder": ("reorder", _flag)}
+
+
 @register_fault
 @dataclass(frozen=True, kw_only=True)
 class Latency(FrameFault):
     """A constant extra delay."""
 
     kind: ClassVar[str] = "latency"
+    keys: ClassVar[dict[str, tuple[str, KeyParser]]] = _DELAY_KEYS
     examples = (("latency=0.3ms,dir=both@1.0..2.0", "0.3 ms extra each way from 1 s to 2 s"),
                 ("latency=1ms,dir=up,ids=0x020", "COMMAND frames 1 ms late"))
     delay_s: float
+    reorder: bool = False
 
     @classmethod
     def parse_value(cls, spec: str, value: str) -> dict[str, Any]:
@@ -278,6 +297,7 @@ class Latency(FrameFault):
     def apply(self, verdict: FrameVerdict, direction: str, rng: np.random.Generator,
               memory: dict[str, Any]) -> None:
         verdict.delay_s += self.delay_s
+        verdict.reorder |= self.reorder
 
     def count(self, verdict: FrameVerdict, direction: str, counts: Counter[str]) -> None:
         counts["latency_delayed"] += 1
@@ -297,11 +317,14 @@ class Jitter(FrameFault):
     """A random extra delay per frame (normal truncated at 0)."""
 
     kind: ClassVar[str] = "jitter"
+    keys: ClassVar[dict[str, tuple[str, KeyParser]]] = _DELAY_KEYS
     examples = (("jitter=normal:0.2ms:0.1ms",
-                 "each frame delayed by N(0.2 ms, 0.1 ms), truncated at 0"),
-                ("jitter=uniform:0:0.5ms,dir=down", "host frames delayed by U(0, 0.5 ms)"))
+                 "each frame delayed by N(0.2 ms, 0.1 ms), truncated at 0; in order"),
+                ("jitter=uniform:0:0.5ms,dir=down", "host frames delayed by U(0, 0.5 ms)"),
+                ("jitter=uniform:0:2ms,reorder=1", "delays that may reorder a sender's frames"))
     dist: str
     args: tuple[float, ...]
+    reorder: bool = False
 
     @classmethod
     def parse_value(cls, spec: str, value: str) -> dict[str, Any]:
@@ -316,6 +339,7 @@ class Jitter(FrameFault):
     def apply(self, verdict: FrameVerdict, direction: str, rng: np.random.Generator,
               memory: dict[str, Any]) -> None:
         verdict.delay_s += _JITTER_DRAW[self.dist](rng, self.args)
+        verdict.reorder |= self.reorder
 
     def count(self, verdict: FrameVerdict, direction: str, counts: Counter[str]) -> None:
         counts["jitter_delayed"] += 1

@@ -15,8 +15,9 @@ Period k (Ts = ``period_s``, simulated time t_k = k·Ts):
    and STATUS(j) of every SYNC(j) it delivered; the arrival time of COMMAND(j) is
    the end of SYNC(j) + the target's modelled compute time (from STATUS) + the
    wire time of COMMAND (+ uplink fault delay); in the wall clock it is measured;
-5. the plant runs through the period's sub-steps; a command acts from its arrival
-   (quantized up to the sub-step grid); one arriving after SYNC(k+1) is late;
+5. the plant runs from t_k to t_{k+1} in segments cut at every command arrival
+   (:mod:`host.stepping`): a command acts from its exact arrival instant; one arriving
+   after SYNC(k+1) is late, one that never does is missing (:mod:`host.outcomes`);
 6. the watchdog trips after ``watchdog_periods`` periods without a new valid
    command: drives off, brakes on, the target disarmed, the cause recorded. With
    recovery on, the host re-arms the target every ``rearm_interval_periods`` and,
@@ -37,13 +38,15 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
-from dualarm_hil.host.actuation import Brakes, CommandSchedule, PendingCommand, is_late
+from dualarm_hil.host.actuation import Brakes, CommandSchedule, PendingCommand
 from dualarm_hil.host.buslog import BusLog
 from dualarm_hil.host.clocks import Clock, VirtualClock
-from dualarm_hil.host.drives import REDUCTION, Drive
+from dualarm_hil.host.drives import Drive
 from dualarm_hil.host.faults import Action, Babble, FaultInjector
 from dualarm_hil.host.integrity import HOST_IDS, HostIntegrity
+from dualarm_hil.host.outcomes import CommandOutcomes
 from dualarm_hil.host.rundir import ErrorStats
+from dualarm_hil.host.stepping import PlantStepper
 from dualarm_hil.host.telemetry import TelemetryWriter
 from dualarm_hil.host.trajectories import Reference, Trajectory, smoothstep
 from dualarm_hil.host.watchdog import Watchdog
@@ -101,6 +104,7 @@ class HostCounters:
 
     late_commands: int = 0
     commands_received: int = 0
+    host_overrun_periods: int = 0  # periods the host itself lost (not the target's fault)
     idle_commands: int = 0
     foreign_frames: int = 0
     stall_dropped_frames: int = 0
@@ -202,6 +206,12 @@ class Host:
         self.counters = HostCounters()
         self.stats = ErrorStats(N_JOINTS)
         self.schedule = CommandSchedule(N_JOINTS)
+        self.stepper = PlantStepper(self.plant, self.drive, self.schedule, plan.period_s,
+                                    self.substeps)
+        self.outcomes = CommandOutcomes(plan.period_s)
+        self.loop_wall_s = 0.0  # wall time inside run_tick (the tick loop alone)
+        self._last_down_due_s = -1.0  # per-sender order: a frame never overtakes the last
+        self._last_up_arrival_s = -1.0
         self.brakes = Brakes(inertia_kgm2=np.ones(N_JOINTS))
         self.integrity = (integrity or (lambda rejects: HostIntegrity(rejects, plan.drive_mode)))(
             self.counters.rejects)
@@ -316,8 +326,11 @@ class Host:
         verdict = self.faults.frame("down", self._message(encoded), due_s)
         if verdict.message is None:
             return
-        heapq.heappush(self._downlink, (due_s + verdict.delay_s, next(self._order),
-                                        verdict.message, verdict.corrupted))
+        due_s += verdict.delay_s
+        if not verdict.reorder:  # one sender's frames leave in order (a CAN TX queue)
+            due_s = self._last_down_due_s = max(due_s, self._last_down_due_s)
+        heapq.heappush(self._downlink, (due_s, next(self._order), verdict.message,
+                                        verdict.corrupted))
 
     def deliver_until(self, limit_s: float) -> None:
         """Put every queued frame due before ``limit_s`` on the bus, in due order."""
@@ -365,20 +378,6 @@ class Host:
         """A delivered SYNC still awaits its COMMAND and STATUS."""
         return bool(self._awaiting)
 
-    def earliest_awaited_sync_end_s(self) -> float | None:
-        """End of the earliest SYNC awaiting replies; None also while braked (a reply may
-        release the brakes, which acts on every sub-step of the period)."""
-        if self.watchdog.tripped or not self._awaiting:
-            return None
-        return min(self._awaiting.values())
-
-    def substeps_starting_before(self, t_k_s: float, limit_s: float) -> int:
-        """Sub-steps of the period from t_k that start before ``limit_s``."""
-        early = 0
-        while early < self.substeps and t_k_s + early * self.substep_s < limit_s:
-            early += 1
-        return early
-
     def _collect_replies(self, tick: int) -> TickRecord:
         """The target's frames of this period (as the clock takes them); COMMAND(k)'s record."""
         record = TickRecord()
@@ -393,12 +392,19 @@ class Host:
         verdict = self.faults.frame("up", msg, now_s)
         if verdict.message is None:
             return
-        self._log(verdict.message, now_s + verdict.delay_s)
+        arrival_s = self._uplink_order(now_s + verdict.delay_s, verdict.reorder)
+        self._log(verdict.message, arrival_s)
         frame = self._decode(verdict.message)
         if isinstance(frame, StatusFrame):
             self._note_status(frame)
         elif isinstance(frame, CommandFrame):
-            self._accept_command(frame, now_s + verdict.delay_s, tick, record)
+            self._accept_command(frame, arrival_s, tick, record)
+
+    def _uplink_order(self, arrival_s: float, reorder: bool) -> float:
+        """The target's frames arrive in the order it sent them, unless ``reorder``."""
+        if not reorder:
+            arrival_s = self._last_up_arrival_s = max(arrival_s, self._last_up_arrival_s)
+        return arrival_s
 
     def receive_modelled(self, msg: can.Message, tick: int, record: TickRecord,
                          model: VirtualClock) -> None:
@@ -437,7 +443,7 @@ class Host:
         verdict = self.faults.frame("up", command_msg, arrival_s)
         if verdict.message is None:
             return
-        arrival_s += verdict.delay_s
+        arrival_s = self._uplink_order(arrival_s + verdict.delay_s, verdict.reorder)
         self._log(verdict.message, arrival_s)
         if status_verdict.message is not None:
             self._log(status_verdict.message, arrival_s + model.status_wire_s)
@@ -460,13 +466,19 @@ class Host:
             self._idle_state = state
             return
         self._idle_state = None
-        late = is_late(arrival_s, frame.tick * self.period_s, self.period_s)
-        self.counters.commands_received += 1
-        self.counters.late_commands += int(late)
+        outcome = self.outcomes.classify(frame.tick, arrival_s, tick)
+        if outcome is None:
+            return  # a repeat, or beyond the late horizon: it stays missing and does not act
+        late = outcome == "late"
+        self.counters.commands_received = self.outcomes.received
+        self.counters.late_commands = self.outcomes.late
+        latency_s = arrival_s - frame.tick * self.period_s
         if frame.tick == tick:
-            record.latency_s = arrival_s - tick * self.period_s
+            record.latency_s = latency_s
             record.late, record.missing = late, False
             record.dsp_cycles = cycles or self._last_cycles
+        elif self.telemetry is not None:  # an earlier tick's command, late: its row says so
+            self.telemetry.amend(frame.tick, latency_s, int(late), 0)
         if self._recovering(frame):
             self._recover(tick)
         if not self.watchdog.tripped:
@@ -481,7 +493,14 @@ class Host:
 
     # ------------------------------------------------------------------ period
     def run_tick(self) -> TickRecord:
-        """One control period."""
+        """One control period (its wall time adds to :attr:`loop_wall_s`)."""
+        started = time.perf_counter()
+        try:
+            return self._run_tick()
+        finally:
+            self.loop_wall_s += time.perf_counter() - started
+
+    def _run_tick(self) -> TickRecord:
         tick = self.integrity.tick = self.tick
         t_k = tick * self.period_s
         for action in self.faults.actions(tick, t_k):
@@ -491,29 +510,15 @@ class Host:
         ref = self._reference(t_k)
         self._queue_tick_frames(tick, counts, ref)
         self.clock.begin_period(tick)  # wall: the frames are ready when t_k comes
-        early = self.clock.before_replies(self, t_k)
-        applied = self._advance_plant(t_k, 0, early)
+        self.clock.before_replies(self, t_k)
         record = self._collect_replies(tick)
-        applied += self._advance_plant(t_k, early, self.substeps)
+        applied = self.stepper.advance_until(
+            t_k + self.period_s, self.brakes if self.watchdog.tripped else None)
         self._account(tick, applied, record)
         self._write_telemetry(tick, t_k, state, counts, ref, record)
+        self.outcomes.close_period(tick)
         self.tick += 1
         return record
-
-    def _advance_plant(self, t_k: float, first: int = 0, end: int | None = None) -> int:
-        applied = 0
-        for substep in range(first, self.substeps if end is None else end):
-            start_s = t_k + substep * self.substep_s
-            applied += self.schedule.take_effect(start_s)
-            state = self.plant.state
-            if self.watchdog.tripped:
-                torque = self.brakes.torque_nm(state.q_rad, state.qd_rad_s)
-                self.drive.step(np.zeros(N_JOINTS), REDUCTION * state.qd_rad_s, self.substep_s)
-            else:
-                torque = self.drive.step(self.schedule.in_effect, REDUCTION * state.qd_rad_s,
-                                         self.substep_s)
-            self.plant.step(torque)
-        return applied
 
     def _account(self, tick: int, applied: int, record: TickRecord) -> None:
         conflict = self.integrity.take_safe_cause()
@@ -521,6 +526,10 @@ class Host:
             self.watchdog.trip(tick, conflict)
             self.enter_safe_state(tick, conflict)
         if self.watchdog.tripped:
+            return
+        if applied == 0 and self.clock.host_lost_period(tick):
+            # The host began this period late (its own scheduling): not the target's fault.
+            self.counters.host_overrun_periods += 1
             return
         self._missing_in_streak = (record.missing or self._missing_in_streak) and applied == 0
         cause = "missing commands" if self._missing_in_streak else "late commands"

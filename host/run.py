@@ -38,6 +38,7 @@ from dualarm_hil.host.hostloop import (
 from dualarm_hil.host.integrity import HostIntegrity
 from dualarm_hil.host.linktiming import LinkTiming, link_timing
 from dualarm_hil.host.logformats import bus_log_file_name, open_bus_log
+from dualarm_hil.host.outcomes import LATE_HORIZON_PERIODS
 from dualarm_hil.host.rundir import RunDirError, new_run_dir, write_summary
 from dualarm_hil.host.target_proc import Babbler, ManagedTarget
 from dualarm_hil.host.telemetry import TelemetryWriter
@@ -133,7 +134,8 @@ def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
     )
     faults = FaultLayer(FaultInjector(config.faults, seed=config.seed),
                         target=target, babbler=babbler)
-    recorder = Recorder(TelemetryWriter(run_dir / "telemetry.csv"),
+    recorder = Recorder(TelemetryWriter(run_dir / "telemetry.csv",
+                                         hold_back_rows=LATE_HORIZON_PERIODS + 1),
                         open_bus_log(run_dir, config.bus_log, channel, config.start_unix_s))
     return Host(machine, bus, clock, plan, faults, recorder,
                 integrity=lambda rejects: HostIntegrity(
@@ -172,6 +174,8 @@ def summarize(config: RunConfig, host: Host | None, model: LinkTiming, wall_time
         "sim_time_s": sim_time_s,
         "wall_time_s": wall_time_s,
         "real_time_factor": sim_time_s / wall_time_s if wall_time_s > 0 else None,
+        "loop_real_time_factor": (sim_time_s / host.loop_wall_s
+                                  if host is not None and host.loop_wall_s > 0 else None),
         "joints": N_JOINTS,
         "ticks": ticks,
         "bus_load": model.load,
@@ -211,6 +215,7 @@ def summarize(config: RunConfig, host: Host | None, model: LinkTiming, wall_time
         commands_discarded_stale=host.schedule.discarded_stale,
         integrity=host.integrity.summary(),
         clock_overruns=host.clock.overruns,
+        host_overrun_periods=counters.host_overrun_periods,
     )
     return summary
 
@@ -454,7 +459,8 @@ def summary_table(summary: dict[str, Any]) -> str:
         lines.append(f"{'mean':>5} {np.mean(rms) * 1e3:>19.3f}")
     lines.append(
         f"ticks {summary['ticks']}  sim {summary['sim_time_s']:.3f} s  wall "
-        f"{summary['wall_time_s']:.2f} s  RTF {summary['real_time_factor'] or 0:.2f}  bus load "
+        f"{summary['wall_time_s']:.2f} s  RTF {summary['loop_real_time_factor'] or 0:.2f} "
+        f"(tick loop; {summary['real_time_factor'] or 0:.2f} with start-up)  bus load "
         f"{summary['bus_load'] * 100:.1f} %  DSP max {summary['dsp_cycles_max']} cycles "
         f"({summary['dsp_budget_fraction_max'] * 100:.1f} % of Ts)"
     )

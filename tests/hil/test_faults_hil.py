@@ -270,7 +270,9 @@ def test_faults_act_on_the_wall_clock(runner: HilRunner, spec: str) -> None:
         assert target["missing"] > 0 and summary["missing_commands"] > 0
     elif kind == "babble":
         assert target["unknown"] > 500 and host["unknown"] > 500
-    else:  # a frozen target answers nothing while it is stopped
+    else:  # a frozen target answers nothing in time while it is stopped (what it answers
+        # after SIGCONT, from the frames the bus kept, comes late: host.outcomes)
         missing = run.telemetry.column("missing")
-        assert missing[(t >= 0.51) & (t < 0.55)].mean() > 0.9
+        not_in_time = missing + run.telemetry.column("late")
+        assert not_in_time[(t >= 0.51) & (t < 0.55)].mean() > 0.9
         assert missing[t < 0.4].mean() < 0.8

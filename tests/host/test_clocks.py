@@ -44,12 +44,6 @@ class FakeExchange:
     def waiting_pointless(self) -> bool:
         return self.pointless
 
-    def earliest_awaited_sync_end_s(self) -> float | None:
-        return 0.5e-3 if self.awaiting else None
-
-    def substeps_starting_before(self, t_k_s: float, limit_s: float) -> int:
-        return sum(1 for n in range(4) if t_k_s + n * 0.25e-3 < limit_s)
-
     def receive_measured(self, msg: can.Message, now_s: float, tick: int,
                          record: TickRecord) -> None:
         self.measured.append((msg.arbitration_id, now_s))
@@ -92,14 +86,11 @@ def test_virtual_clock_does_not_wait_for_a_stopped_target() -> None:
     assert exchange.modelled == [] and exchange.bus.recv_timeouts == []
 
 
-def test_virtual_clock_delivers_the_period_then_steps_before_the_earliest_reply() -> None:
+def test_virtual_clock_delivers_the_whole_period_before_the_replies() -> None:
     exchange = FakeExchange(awaiting=1)
-    link = timing()
-    early = VirtualClock(link).before_replies(exchange, 0.0)
+    VirtualClock(timing()).before_replies(exchange, 0.0)
     assert exchange.delivered_until == [1e-3]
-    # earliest reply: SYNC's end (0.5 ms here) + COMMAND's wire time ≈ 0.57 ms
-    assert early == 3
-    assert VirtualClock(link).before_replies(FakeExchange(), 0.0) == 0
+    assert not VirtualClock(timing()).host_lost_period(0)  # lock-step has no schedule
 
 
 def test_wall_clock_stops_as_soon_as_the_command_is_in() -> None:

@@ -43,14 +43,18 @@ def test_lockstep_latency_is_the_modelled_arrival(hosts: list[Host]) -> None:
     assert target.syncs == [0]
 
 
-def test_a_command_acts_from_its_arrival_on_the_substep_grid(hosts: list[Host]) -> None:
+def test_a_command_acts_at_its_exact_arrival(hosts: list[Host]) -> None:
     host, _ = _host(hosts, FakeTarget(cycles=3000))
-    host.run_tick()
-    # arrival ≈ 0.83 ms, after the last sub-step start (0.75 ms): in effect from t_1
-    assert host.schedule.in_effect_tick == -1 and host.counters.commands_received == 1
-    host.run_tick()
-    assert host.schedule.in_effect_tick == 0  # COMMAND(0) from 1.0 ms; COMMAND(1) from 2.0 ms
+    segments_before = host.stepper.segments
+    record = host.run_tick()
+    # arrival ≈ 0.83 ms: the period is cut there, COMMAND(0) acts from that instant on
+    assert host.schedule.in_effect_tick == 0 and host.counters.commands_received == 1
     assert np.all(host.schedule.in_effect == COMMAND_A)
+    assert host.stepper.segments - segments_before == 2  # t_0 → arrival → t_1
+    assert host.plant.time_s == pytest.approx(1e-3, abs=1e-15)
+    assert 0.0 < record.latency_s < 1e-3
+    host.run_tick()
+    assert host.schedule.in_effect_tick == 1
     assert host.schedule.discarded_stale == 0
 
 
@@ -76,9 +80,9 @@ def test_missing_replies_trip_the_watchdog_with_the_cause(hosts: list[Host]) -> 
     records = [host.run_tick() for _ in range(10)]
     assert [r.missing for r in records[:5]] == [False] * 5
     assert all(r.missing for r in records[5:])
-    # COMMAND(4) takes effect at t_5 (it arrived after the last sub-step of period 4):
-    # periods 6, 7 and 8 have nothing new, and the watchdog trips at the third.
-    assert host.safe_state == {"tick": 8, "cause": "missing commands"}
+    # COMMAND(4) takes effect at its arrival in period 4: periods 5, 6 and 7 have
+    # nothing new, and the watchdog trips at the third.
+    assert host.safe_state == {"tick": 7, "cause": "missing commands"}
     assert host.in_safe_state
 
 
@@ -127,3 +131,17 @@ def test_corrupted_command_is_counted_and_not_applied(hosts: list[Host]) -> None
     assert record.missing
     assert host.counters.rejects.crc == 1
     assert host.schedule.in_effect_tick == -1
+
+
+@pytest.mark.parametrize("reorder", [False, True], ids=["in-order", "reorder-1"])
+def test_jitter_keeps_the_senders_order_unless_told(hosts: list[Host], reorder: bool) -> None:
+    spec = "jitter=uniform:0:3ms,dir=down" + (",reorder=1" if reorder else "")
+    host, bus = _host(hosts, FakeTarget(), faults=(spec,), watchdog_periods=1000)
+    sent_before = len(bus.sent)
+    for _ in range(30):
+        host.run_tick()
+    frames = [codec.decode_message(m) for m in bus.sent[sent_before:]
+              if m.arbitration_id in (codec.SENSOR_ID, codec.SYNC_ID)]
+    ticks = [frame[0] for frame in frames]
+    in_order = ticks == sorted(ticks)
+    assert in_order if not reorder else not in_order  # 3 ms of jitter at 1 kHz reorders
