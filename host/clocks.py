@@ -41,6 +41,8 @@ VIRTUAL_REPLY_TIMEOUT_S = 1.0
 VIRTUAL_TARGET_SYNC_TIMEOUT_S = 30.0
 #: The wall clock stops waiting for a reply this long before the next SYNC, to step the plant.
 WALL_PLANT_MARGIN_S = 0.25e-3
+#: The wall clock's target wakes this long before SYNC is due and polls the bus.
+WALL_TARGET_WAKE_EARLY_S = 0.3e-3
 #: The wall clock sleeps until this long before a deadline, then spins.
 WALL_SPIN_S = 0.4e-3
 #: The wall clock's host lost a period when it began it this share of a period late.
@@ -224,7 +226,9 @@ class WallClock:
         return self.timing.config.period_s
 
     def target_options(self) -> list[str]:
-        return []
+        """The target blocks until shortly before SYNC is due, then polls (no wake-up
+        latency on the reply's critical path)."""
+        return ["--wake-before-sync-us", repr(WALL_TARGET_WAKE_EARLY_S * 1e6)]
 
     def babble_processes(self, bus_text: str) -> Babbler | None:
         from dualarm_hil.host.target_proc import Babbler
