@@ -459,11 +459,12 @@ def summary_table(summary: dict[str, Any]) -> str:
         lines.append(f"{'mean':>5} {np.mean(rms) * 1e3:>19.3f}")
     lines.append(
         f"ticks {summary['ticks']}  sim {summary['sim_time_s']:.3f} s  wall "
-        f"{summary['wall_time_s']:.2f} s  RTF {summary['loop_real_time_factor'] or 0:.2f} "
-        f"(tick loop; {summary['real_time_factor'] or 0:.2f} with start-up)  bus load "
+        f"{summary['wall_time_s']:.2f} s  bus load "
         f"{summary['bus_load'] * 100:.1f} %  DSP max {summary['dsp_cycles_max']} cycles "
         f"({summary['dsp_budget_fraction_max'] * 100:.1f} % of Ts)"
     )
+    lines.append(f"RTF {summary.get('loop_real_time_factor') or 0:.2f} (the tick loop alone; "
+                 f"{summary['real_time_factor'] or 0:.2f} with start-up)")
     lines.append(
         f"commands late {summary['late_commands']}  missing {summary['missing_commands']}  "
         f"frames rejected {summary['frames_rejected']['total']}"
