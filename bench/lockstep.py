@@ -9,12 +9,13 @@ run under cProfile (host and target) whose top items go into the report.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from pathlib import Path
 from typing import Any
 
-from bench.report import median, profile_top, ratio
+from bench.report import BenchError, median, profile_top, ratio
 from bench.runner import launch
 
 SCENARIO = "paper-joint-4kg"
@@ -106,9 +107,14 @@ def interleaved_runs(workdir: Path, runs: int, duration_s: float
         order = ("block", "poll") if i % 2 == 0 else ("poll", "block")
         for mode in order:
             extra = {"env": POLLING_ENV} if mode == "poll" else {}
-            figures = launch(spec(f"{mode}{i}", duration_s, **extra),
-                             workdir / f"{mode}{i}").wait(RUN_TIMEOUT_S)
-            (polling if mode == "poll" else blocking).append(figures)
+            launched = launch(spec(f"{mode}{i}", duration_s, **extra), workdir / f"{mode}{i}")
+            if mode == "block":
+                blocking.append(launched.wait(RUN_TIMEOUT_S))
+                continue
+            try:  # spinning processes on a loaded machine may crawl: recorded, not fatal
+                polling.append(launched.wait(RUN_TIMEOUT_S))
+            except BenchError as error:
+                polling.append({"error": str(error)})
     return blocking, polling
 
 
@@ -120,7 +126,10 @@ def run(workdir: Path, floor_us: float, runs: int = RUNS, duration_s: float = DU
     started = time.perf_counter()
     figures, polling = interleaved_runs(workdir, runs, duration_s)
     result = aggregate(figures, floor_us)
-    result["polling"] = aggregate(polling, floor_us)
+    done = [f for f in polling if "error" not in f]
+    result["polling"] = aggregate(done, floor_us) if done else {
+        "tick_us_median": math.nan, "rtf_median": math.nan}
+    result["polling"]["failed_runs"] = [f["error"] for f in polling if "error" in f]
     result["polling"]["advice"] = polling_advice(2)
     if with_profile:
         result["profile"] = profile(workdir)
