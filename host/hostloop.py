@@ -71,6 +71,9 @@ Vector = NDArray[np.float64]
 TARGET_FRAME_IDS = frozenset({codec.COMMAND_ID, codec.STATUS_ID,
                               codec.HEARTBEAT_IDS[codec.NodeId.TARGET]})
 RUNNING_STATES = (TargetState.ARMED, TargetState.RUNNING)
+#: Periods in a row the host itself may lose (wall clock) before it enters the safe state
+#: with the cause "host overrun" (the target is not blamed, the arm is not left unattended).
+HOST_OVERRUN_LIMIT_PERIODS = 100
 
 
 class TargetNotResponding(RuntimeError):
@@ -210,6 +213,7 @@ class Host:
                                     self.substeps)
         self.outcomes = CommandOutcomes(plan.period_s)
         self.loop_wall_s = 0.0  # wall time inside run_tick (the tick loop alone)
+        self._host_lost_streak = 0
         self._last_down_due_s = -1.0  # per-sender order: a frame never overtakes the last
         self._last_up_arrival_s = -1.0
         self.brakes = Brakes(inertia_kgm2=np.ones(N_JOINTS))
@@ -529,8 +533,14 @@ class Host:
             return
         if applied == 0 and self.clock.host_lost_period(tick):
             # The host began this period late (its own scheduling): not the target's fault.
+            # A host that stays behind is not safe either: its own cause, after a while.
             self.counters.host_overrun_periods += 1
+            self._host_lost_streak += 1
+            if self._host_lost_streak >= HOST_OVERRUN_LIMIT_PERIODS:
+                self.watchdog.tripped_tick, self.watchdog.cause = tick, "host overrun"
+                self.enter_safe_state(tick, "host overrun")
             return
+        self._host_lost_streak = 0
         self._missing_in_streak = (record.missing or self._missing_in_streak) and applied == 0
         cause = "missing commands" if self._missing_in_streak else "late commands"
         if not self.watchdog.started:

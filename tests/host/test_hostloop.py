@@ -145,3 +145,17 @@ def test_jitter_keeps_the_senders_order_unless_told(hosts: list[Host], reorder: 
     ticks = [frame[0] for frame in frames]
     in_order = ticks == sorted(ticks)
     assert in_order if not reorder else not in_order  # 3 ms of jitter at 1 kHz reorders
+
+
+def test_periods_the_host_lost_are_not_the_targets_but_not_endless(hosts: list[Host]) -> None:
+    from dualarm_hil.host.hostloop import HOST_OVERRUN_LIMIT_PERIODS
+
+    target = FakeTarget(answers=lambda tick: tick < 3)
+    host, _ = _host(hosts, target, watchdog_periods=3)
+    host.clock.host_lost_period = lambda tick: tick >= 3  # type: ignore[method-assign]
+    for _ in range(3 + HOST_OVERRUN_LIMIT_PERIODS - 1):
+        host.run_tick()
+    assert host.safe_state is None  # the silent periods were the host's own, not blamed
+    assert host.counters.host_overrun_periods == HOST_OVERRUN_LIMIT_PERIODS - 1
+    host.run_tick()
+    assert host.safe_state == {"tick": 2 + HOST_OVERRUN_LIMIT_PERIODS, "cause": "host overrun"}
