@@ -34,7 +34,8 @@ def _tick(view: BusView, tick: int, t_s: float, command: bool = True,
     frames = [codec.encode_sensor(tick, [1000 * (j + 1) for j in range(8)]),
               *codec.encode_references(tick, q_ref, [0.0] * 8, [0.0] * 8)]
     reply = [codec.encode_command(tick, DriveMode.CURRENT, [0.5] * 8),
-             codec.encode_status(tick, 1234, TargetState.RUNNING, [0] * 7)] if command else []
+             codec.encode_status(tick, 1234, TargetState.RUNNING,
+                                 [0] * len(codec.RejectCounters.STATUS_ORDER))] if command else []
     sync = [codec.encode_sync(tick)]
     ordered = frames + (reply + sync if command_first else sync + reply)
     for i, encoded in enumerate(ordered):
