@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -39,6 +40,8 @@ REPRODUCED, DIFFERS, NOT_RUN = "reproduced", "differs", "not run"
 #: "Small error" (the paper's words) made a number: max |e| on every joint.
 SMALL_ERROR_RAD = np.deg2rad(3.0)
 MIN_PEAK_VELOCITY_RAD_S = 0.1
+#: Wall time one run may take (a loaded machine runs the 51 s repeatability test slowly).
+RUN_TIMEOUT_S = 7200.0
 
 
 @dataclass(frozen=True)
@@ -120,9 +123,9 @@ def run_jobs(jobs: Sequence[Job], out: Path, workers: int,
     def one(job: Job) -> HilRun | None:
         try:
             return run_scenario(job.scenario, out=out / "runs" / job.key, faults=job.faults,
-                                plot=True, **job.options)
-        except RuntimeError:
-            return None
+                                plot=True, timeout_s=RUN_TIMEOUT_S, **job.options)
+        except (RuntimeError, subprocess.TimeoutExpired):
+            return None  # reported as "not run", the other sections still get written
 
     with ThreadPoolExecutor(max_workers=workers) as pool:
         futures = {pool.submit(one, job): job for job in jobs}
@@ -131,6 +134,17 @@ def run_jobs(jobs: Sequence[Job], out: Path, workers: int,
             results[job.key] = future.result()
             on_done(job, results[job.key])
     return results
+
+
+def _finished_run(run_dir: Path) -> HilRun | None:
+    """A run directory left by an earlier reproduction (None unless it completed)."""
+    path = run_dir / "summary.json"
+    if not path.is_file():
+        return None
+    summary = json.loads(path.read_text())
+    if not summary.get("complete"):
+        return None
+    return HilRun(run_dir, int(summary.get("exit_code", 1)), summary, "", "")
 
 
 # --------------------------------------------------------------------- the report
@@ -284,34 +298,34 @@ def section_pid(report: Report) -> Section:
                    verdict)
 
 
+#: The extra error (against the undisturbed run) a recovered law may keep from 0.5 s after
+#: the push on: the HIL test's bound (tests/hil/test_paper_tasks_hil.py).
+RECOVERED_EXTRA_ERROR_RAD = 2e-3
+
+
 def section_disturbance(report: Report) -> Section:
     key = "disturbance"
-    summary, reference = report.summary(key), report.summary("C-4kg")
+    summary = report.summary(key)
+    run, reference = report.runs.get(key), report.runs.get("C-4kg")
     numbers: list[str] = []
-    verdict = f"{NOT_RUN}: the run left no summary"
-    run = report.runs.get(key)
-    if summary and run is not None and summary.get("exit_code") in (0, 1):
-        events = [e for e in summary.get("fault_events", []) if e.get("kind") == "disturb"]
-        t = run.telemetry.column("t_s")
-        error = np.abs(run.telemetry.joints("e"))
-        end_s = events[-1]["t_s"] if events else 0.0
-        after = t >= end_s + 0.5
-        numbers = [f"- disturbance: {', '.join(summary.get('faults', []))}",
-                   f"- peak |e| per joint during and after it (mrad): "
-                   f"{_mrad(list(error[t >= (events[0]['t_s'] if events else 0)].max(axis=0)))}",
-                   f"- max |e| from 0.5 s after it to the end (mrad): "
-                   f"{_mrad(list(error[after].max(axis=0))) if after.any() else '—'}"]
-        worst_after = float(error[after].max()) if after.any() else float("nan")
-        if reference and events and summary["safe_state"] is None:
-            bound = 2 * max(reference["max_position_error_rad"])
-            good = worst_after < bound
-            verdict = (f"{REPRODUCED if good else DIFFERS}: 0.5 s after the impulse every joint "
-                       f"is within {worst_after * 1e3:.2f} mrad (bound: twice the undisturbed "
-                       f"run's max error, {bound * 1e3:.2f} mrad)")
-        elif not events:
-            verdict = f"{NOT_RUN}: no disturbance was applied (fault kind missing?)"
-        else:
-            verdict = f"{DIFFERS}: safe state {summary['safe_state']}"
+    verdict = f"{NOT_RUN}: the run (or the undisturbed C-4kg run) left no summary"
+    pushes = (summary or {}).get("disturbances") or []
+    if summary and run is not None and reference is not None and pushes:
+        rows = min(len(run.telemetry), len(reference.telemetry))
+        t = run.telemetry.column("t_s")[:rows]
+        extra = np.abs(run.telemetry.joints("e")[:rows] - reference.telemetry.joints("e")[:rows])
+        start_s, end_s = pushes[0]["start_s"], pushes[0]["end_s"]
+        during, after = (t >= start_s) & (t < end_s + 0.5), t >= end_s + 0.5
+        peak, kept = extra[during].max(axis=0), extra[after].max(axis=0)
+        numbers = [f"- disturbance: `{pushes[0]['spec']}` ({pushes[0]['impulse']:.1f} "
+                   f"{pushes[0]['unit']})",
+                   f"- extra |e| against the undisturbed run, peak during the push and 0.5 s "
+                   f"after (mrad): {_mrad(list(peak))}",
+                   f"- extra |e| from 0.5 s after the push to the end (mrad): {_mrad(list(kept))}"]
+        good = summary["safe_state"] is None and float(kept.max()) < RECOVERED_EXTRA_ERROR_RAD
+        verdict = (f"{REPRODUCED if good else DIFFERS}: the push added up to "
+                   f"{peak.max() * 1e3:.2f} mrad; from 0.5 s after it the extra error is at most "
+                   f"{kept.max() * 1e3:.2f} mrad (bound {RECOVERED_EXTRA_ERROR_RAD * 1e3:g} mrad)")
     return Section("IV.2 Figs. 15–16 — external disturbances, trajectory C, 4 kg",
                    "the DSP-based adaptive controller is very robust and adapts fast to "
                    "external disturbances.", report.figure(key, "errors.png"), numbers, verdict)
@@ -456,19 +470,25 @@ def build_report(out: Path, runs: dict[str, HilRun | None], profile: Profile,
 @click.option("--out", type=click.Path(path_type=Path), default=Path("reproduce"),
               show_default=True, help="Directory for REPORT.md, figures and the runs.")
 @click.option("--jobs", type=int, default=None, help="Runs at once (default: the cores).")
-def reproduce(quick: bool, profile_name: str | None, out: Path, jobs: int | None) -> int:
+@click.option("--report-only", is_flag=True,
+              help="Run nothing: write REPORT.md from the runs already in DIR/runs.")
+def reproduce(quick: bool, profile_name: str | None, out: Path, jobs: int | None,
+              report_only: bool) -> int:
     """Run every experiment of the paper's section IV and write DIR/REPORT.md."""
     profile = PROFILES[profile_name or ("quick" if quick else "full")]
     workers = max(1, jobs if jobs is not None else (os.cpu_count() or 1))
     out.mkdir(parents=True, exist_ok=True)
     job_list = jobs_for(profile, out)
     started = time.perf_counter()
-    with click.progressbar(length=len(job_list), label=f"reproduce ({profile.name})",
-                           file=sys.stderr, show_pos=True) as bar:
-        def done(job: Job, run: HilRun | None) -> None:
-            bar.update(1)
+    if report_only:
+        runs = {job.key: _finished_run(out / "runs" / job.key) for job in job_list}
+    else:
+        with click.progressbar(length=len(job_list), label=f"reproduce ({profile.name})",
+                               file=sys.stderr, show_pos=True) as bar:
+            def done(job: Job, run: HilRun | None) -> None:
+                bar.update(1)
 
-        runs = run_jobs(job_list, out, workers, done)
+            runs = run_jobs(job_list, out, workers, done)
     wall_s = time.perf_counter() - started
     path = build_report(out, runs, profile, wall_s, workers)
     failed = [key for key, run in runs.items() if run is None or run.exit_code not in (0, 1)]
