@@ -301,6 +301,9 @@ def section_pid(report: Report) -> Section:
 #: The extra error (against the undisturbed run) a recovered law may keep from 0.5 s after
 #: the push on: the HIL test's bound (tests/hil/test_paper_tasks_hil.py).
 RECOVERED_EXTRA_ERROR_RAD = 2e-3
+DISTURBANCE_TITLE = "IV.2 Figs. 15–16 — external disturbances, trajectory C, 4 kg"
+DISTURBANCE_CLAIM = ("the DSP-based adaptive controller is very robust and adapts fast to "
+                     "external disturbances.")
 
 
 def section_disturbance(report: Report) -> Section:
@@ -316,6 +319,10 @@ def section_disturbance(report: Report) -> Section:
         extra = np.abs(run.telemetry.joints("e")[:rows] - reference.telemetry.joints("e")[:rows])
         start_s, end_s = pushes[0]["start_s"], pushes[0]["end_s"]
         during, after = (t >= start_s) & (t < end_s + 0.5), t >= end_s + 0.5
+        if not (during.any() and after.any()):
+            return Section(DISTURBANCE_TITLE, DISTURBANCE_CLAIM, report.figure(key, "errors.png"),
+                           [f"- the run ended at {t[-1]:.2f} s, before 0.5 s after the push"],
+                           f"{NOT_RUN}: the run is too short to judge the recovery")
         peak, kept = extra[during].max(axis=0), extra[after].max(axis=0)
         numbers = [f"- disturbance: `{pushes[0]['spec']}` ({pushes[0]['impulse']:.1f} "
                    f"{pushes[0]['unit']})",
@@ -326,9 +333,8 @@ def section_disturbance(report: Report) -> Section:
         verdict = (f"{REPRODUCED if good else DIFFERS}: the push added up to "
                    f"{peak.max() * 1e3:.2f} mrad; from 0.5 s after it the extra error is at most "
                    f"{kept.max() * 1e3:.2f} mrad (bound {RECOVERED_EXTRA_ERROR_RAD * 1e3:g} mrad)")
-    return Section("IV.2 Figs. 15–16 — external disturbances, trajectory C, 4 kg",
-                   "the DSP-based adaptive controller is very robust and adapts fast to "
-                   "external disturbances.", report.figure(key, "errors.png"), numbers, verdict)
+    return Section(DISTURBANCE_TITLE, DISTURBANCE_CLAIM, report.figure(key, "errors.png"),
+                   numbers, verdict)
 
 
 def section_peg(report: Report, profile: Profile) -> Section:
@@ -407,7 +413,8 @@ def section_repeatability(report: Report) -> Section:
     numbers: list[str] = []
     verdict = f"{NOT_RUN}: the run left no summary"
     figures = report.figure(key, "repeatability.png")
-    if summary and summary.get("repeatability"):
+    measured = (summary or {}).get("repeatability") or {}
+    if summary and any(measured.get(arm) for arm in ("left", "right")):
         for arm in ("left", "right"):
             r = summary["repeatability"].get(arm)
             if r:
