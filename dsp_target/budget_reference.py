@@ -146,7 +146,7 @@ class Tally:
 class ScalarReference:
     """The target's per-tick computation as explicit scalar loops that tally each op.
 
-    It performs what :meth:`dsp_target.controller.Controller.step` performs (counts →
+    It performs what :meth:`dsp_target.controller.ControlLaw.step` performs (counts →
     angle, M-method velocity with the first-order filter step, E and Ė, the adaptive law
     of eq. (9) with (28)–(33) or the PID, τ → current or duty with the drive limits, the
     conditional-integration commit), in float32 and in the same order of operations per

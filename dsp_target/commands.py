@@ -23,7 +23,7 @@ from dualarm_hil.paper.parameters import DSP_CYCLE_S, JOINTS_PER_ARM, SAMPLING_P
 from dualarm_hil.protocol.frames import CONTROLLER_NAMES, DRIVE_MODE_NAMES, STRUCTURE_NAMES
 
 if TYPE_CHECKING:
-    from dualarm_hil.dsp_target.controller import Controller
+    from dualarm_hil.dsp_target.controller import ControlLaw
 
 #: (label, kind, structure) of the budget table's controllers.
 BUDGET_CONTROLLERS = (
@@ -207,7 +207,7 @@ def target(
             wake_before_sync_s=wake_before_sync_us * 1e-6,
         )
 
-        def build(controller_kind: str, drive: str) -> Controller:
+        def build(controller_kind: str, drive: str) -> ControlLaw:
             return make_controller(controller_kind, gains, structure, drive, period_s=period_s)
 
         controller = build(kind, drive_mode)

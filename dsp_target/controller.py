@@ -1,6 +1,6 @@
 """The object the target calls once per tick: counts and reference in, drive command out.
 
-Per tick (:meth:`Controller.step`):
+Per tick (:meth:`ControlLaw.step`):
 
 1. counts → joint angle q and the M-method velocity estimate q̇ (dsp_target.velocity);
 2. E = q_r − q, Ė = q̇_r − q̇ (the estimate is what the law sees);
@@ -83,7 +83,7 @@ class ControlOutput:
     saturated: BoolArray
 
 
-class Controller:
+class ControlLaw:
     """Velocity estimator + law + output stage for n joints."""
 
     def __init__(
@@ -158,7 +158,7 @@ def make_controller(
     period_s: float = 0.001,
     current_limit_a: float | Sequence[float] | None = None,
     bus_voltage_v: float | None = None,
-) -> Controller:
+) -> ControlLaw:
     """A controller of ``kind`` (one of :data:`KINDS`).
 
     ``gains`` is a GainSet, a gain-set name or a TOML path (None: :data:`DEFAULT_GAINS`).
@@ -180,4 +180,4 @@ def make_controller(
         AdaptiveLaw(gain_set, n_joints, period_s, structure) if kind == "adaptive"
         else LAWS[kind](gain_set, n_joints, period_s)
     )
-    return Controller(kind, law, estimator, output, gain_set)
+    return ControlLaw(kind, law, estimator, output, gain_set)

@@ -82,7 +82,7 @@ from dualarm_hil.dsp_target.budget import (
     TickMeter,
     law_options,
 )
-from dualarm_hil.dsp_target.controller import Controller
+from dualarm_hil.dsp_target.controller import ControlLaw
 from dualarm_hil.paper.parameters import JOINTS_PER_ARM, N_JOINTS, SAMPLING_PERIOD_S
 from dualarm_hil.protocol import codec
 from dualarm_hil.protocol.codec import (
@@ -139,7 +139,7 @@ class TargetConfigError(TargetError, ValueError):
     """A bad target setting; the message names it and its allowed values."""
 
 
-class Clock(Protocol):
+class TimeSource(Protocol):
     """Time source of the target (injected so tests can drive it)."""
 
     def now(self) -> float:
@@ -167,7 +167,7 @@ class MonotonicClock:
             pass
 
 
-ControllerFactory = Callable[[str, str], Controller]
+ControllerFactory = Callable[[str, str], ControlLaw]
 
 
 @dataclass(frozen=True)
@@ -273,9 +273,9 @@ class Target:
     def __init__(
         self,
         bus: can.BusABC,
-        controller: Controller,
+        controller: ControlLaw,
         config: TargetConfig | None = None,
-        clock: Clock | None = None,
+        clock: TimeSource | None = None,
         make_controller: ControllerFactory | None = None,
         log: Callable[[str], None] | None = None,
         secoc: SecOc | None = None,
@@ -283,7 +283,7 @@ class Target:
         self.bus = bus
         self.log = log or _log_to_stderr
         self.config = config or TargetConfig()
-        self.clock: Clock = clock or MonotonicClock()
+        self.clock: TimeSource = clock or MonotonicClock()
         self.controller = controller
         self._make_controller = make_controller
         self._secoc = secoc

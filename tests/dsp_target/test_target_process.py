@@ -28,7 +28,7 @@ from dualarm_hil.dsp_target.budget import (
     io_ops,
     law_options,
 )
-from dualarm_hil.dsp_target.controller import Controller, make_controller
+from dualarm_hil.dsp_target.controller import ControlLaw, make_controller
 from dualarm_hil.dsp_target.target import Target, TargetConfig
 from dualarm_hil.protocol import codec
 from dualarm_hil.protocol.bus import open_bus
@@ -110,12 +110,12 @@ class Host:
         return self.replies(tick)
 
 
-def reference_controller(kind: str = "adaptive", drive: str = "current") -> Controller:
+def reference_controller(kind: str = "adaptive", drive: str = "current") -> ControlLaw:
     """The controller the target builds with its default options."""
     return make_controller(kind, None, "decentralized", drive, n_joints=N, period_s=0.001)
 
 
-def expected_command(controller: Controller, values, outputs: list | None = None) -> list[float]:
+def expected_command(controller: ControlLaw, values, outputs: list | None = None) -> list[float]:
     counts, q_r, qd_r, qdd_r = values
     out = controller.step(counts, np.array(q_r, F32), np.array(qd_r, F32), np.array(qdd_r, F32))
     if outputs is not None:
