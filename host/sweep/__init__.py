@@ -160,9 +160,7 @@ def sweep(fault_specs: tuple[str, ...], scenario: str, jobs: int | None, out: Pa
     config = _validate_points(grid, scenario, overrides)
     sweep_id = uuid.uuid4().hex[:8]
     out_dir = _sweep_dir(out, sweep_id)
-    names = {"controller": "controller", "duration_s": "duration", "drive": "drive",
-             "seed": "seed", "payload_kg": "payload"}
-    forwarded = run_options(scenario, {names[k]: v for k, v in overrides.items()})
+    forwarded = run_options(scenario, overrides)
     tasks = make_tasks(grid, forwarded, out_dir, sweep_id)
     jobs = jobs or _default_jobs()
     _write_definition(grid, out_dir, forwarded, jobs)

@@ -20,6 +20,7 @@ import numpy as np
 
 from dualarm_hil.host.campaign.bench import BenchResult, CommandTask
 from dualarm_hil.host.campaign.metrics import safe_state_entries as _entries
+from dualarm_hil.host.config import config_argv
 from dualarm_hil.host.sweep.grid import Grid, Point
 
 POINT_OUTCOME_CODES = (0, 1)  # completed, or completed with the safe state entered
@@ -83,12 +84,9 @@ def safe_state_entries(summary: dict[str, Any]) -> int:
 
 
 def run_options(scenario: str, options: dict[str, Any]) -> list[str]:
-    """``run`` options forwarded to every point (None values are left out)."""
-    args = ["--scenario", scenario]
-    for name, value in options.items():
-        if value is not None:
-            args += [f"--{name}", str(value)]
-    return args
+    """``run`` options forwarded to every point: the scenario, then the run-configuration
+    keys in ``options`` serialized by :func:`host.config.config_argv` (None left out)."""
+    return ["--scenario", scenario, *config_argv(options)]
 
 
 def make_tasks(grid: Grid, forwarded: Sequence[str], out_dir: Path, sweep_id: str) -> list[Task]:
