@@ -11,10 +11,11 @@ usage or configuration.
 from __future__ import annotations
 
 import importlib
-import sys
 from collections.abc import Sequence
 
 import click
+
+from dualarm_hil.common.click_main import run_click_main
 
 #: name -> "module:attribute" of a click command.
 COMMANDS: dict[str, str] = {
@@ -38,7 +39,6 @@ COMMANDS: dict[str, str] = {
     "reproduce": "dualarm_hil.tools.reproduce:reproduce",
 }
 
-USAGE_EXIT_CODE = 2
 
 
 class LazyGroup(click.Group):
@@ -66,18 +66,7 @@ def cli() -> None:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point: run the group, turning click errors into one-line messages."""
-    try:
-        result = cli.main(args=list(argv) if argv is not None else None, standalone_mode=False)
-    except click.exceptions.Abort:
-        click.echo("dualarm-hil: aborted", err=True)
-        sys.exit(130)
-    except click.UsageError as error:
-        click.echo(f"dualarm-hil: error: {error.format_message()}", err=True)
-        sys.exit(USAGE_EXIT_CODE)
-    except click.ClickException as error:
-        click.echo(f"dualarm-hil: error: {error.format_message()}", err=True)
-        sys.exit(error.exit_code)
-    sys.exit(result if isinstance(result, int) else 0)
+    run_click_main(cli, argv)
 
 
 if __name__ == "__main__":
