@@ -72,7 +72,8 @@ TARGET_FRAME_IDS = frozenset({codec.COMMAND_ID, codec.STATUS_ID,
                               codec.HEARTBEAT_IDS[codec.NodeId.TARGET]})
 RUNNING_STATES = (TargetState.ARMED, TargetState.RUNNING)
 #: Periods in a row the host itself may lose (wall clock) before it enters the safe state
-#: with the cause "host overrun" (the target is not blamed, the arm is not left unattended).
+#: with the cause "host overrun" (the target is not blamed, the arm is not left unattended);
+#: a watchdog opened wider than this (``watchdog_periods``) widens it too.
 HOST_OVERRUN_LIMIT_PERIODS = 100
 
 
@@ -536,7 +537,8 @@ class Host:
             # A host that stays behind is not safe either: its own cause, after a while.
             self.counters.host_overrun_periods += 1
             self._host_lost_streak += 1
-            if self._host_lost_streak >= HOST_OVERRUN_LIMIT_PERIODS:
+            if self._host_lost_streak >= max(HOST_OVERRUN_LIMIT_PERIODS,
+                                             self.watchdog.limit_periods):
                 self.watchdog.tripped_tick, self.watchdog.cause = tick, "host overrun"
                 self.enter_safe_state(tick, "host overrun")
             return

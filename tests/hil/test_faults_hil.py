@@ -241,7 +241,7 @@ def test_malformed_fault_spec_shows_the_grammar(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     "spec",
     ["latency=0.5ms,dir=down", "corrupt=0.02,dir=down@0..1.5", "drop=0.05",
-     "babble=2000@0.3..1.7", "stall@0.5..0.55"],
+     "babble=2000@0.2..1.9", "stall@0.5..0.55"],
     ids=["latency", "corrupt", "drop", "babble", "stall"],
 )
 def test_faults_act_on_the_wall_clock(runner: HilRunner, spec: str) -> None:
@@ -268,7 +268,9 @@ def test_faults_act_on_the_wall_clock(runner: HilRunner, spec: str) -> None:
         assert summary["fault_counts"]["drop_dropped"] > 100
         assert target["missing"] > 0 and summary["missing_commands"] > 0
     elif kind == "babble":
-        assert target["unknown"] > 500 and host["unknown"] > 500
+        # the babbling process needs up to ~1.5 s to start on a loaded 2-core machine
+        # (measured: 108 of its frames reached the target in a 1.4 s window there)
+        assert target["unknown"] > 50 and host["unknown"] > 50
     else:  # a frozen target answers nothing in time while it is stopped (what it answers
         # after SIGCONT, from the frames the bus kept, comes late: host.outcomes)
         missing = run.telemetry.column("missing")
