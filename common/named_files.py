@@ -24,12 +24,25 @@ def resolve_named_toml(name_or_path: str | Path, directory: Path, key: str,
     path = Path(name_or_path)
     # A folder is never the TOML file meant (the repository has a folder ``paper/`` and a
     # gain set ``paper``): only a .toml name or an existing file is taken as a path.
-    if path.suffix == ".toml" or path.is_file():
-        if not path.is_file():
-            raise error(f"{key}: no such file {str(name_or_path)!r}")
+    if path.suffix == ".toml" or _is_file(path):
+        if not _is_file(path):
+            raise error(f"{key}: no such file {_short(name_or_path)!r}")
         return path
     candidate = directory / f"{name_or_path}.toml"
-    if not candidate.is_file():
+    if not _is_file(candidate):
         names = ", ".join(list_names(directory))
-        raise error(f"{key}: {str(name_or_path)!r} is not one of {names} (or a .toml path)")
+        raise error(f"{key}: {_short(name_or_path)!r} is not one of {names} (or a .toml path)")
     return candidate
+
+
+def _is_file(path: Path) -> bool:
+    """``path.is_file()``, False for a name the system refuses (too long, a NUL byte)."""
+    try:
+        return path.is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def _short(name: str | Path, limit: int = 80) -> str:
+    text = str(name)
+    return text if len(text) <= limit else f"{text[:limit]}… ({len(text)} characters)"

@@ -209,6 +209,13 @@ class CycleCount:
         """Total cycles of the tick."""
         return self._cycles
 
+    @property
+    def reply_cycles(self) -> int:
+        """Cycles from the SYNC interrupt to COMMAND queued (all but
+        :data:`OFF_REPLY_PATH_PARTS`; the total without SecOC)."""
+        return self._cycles - sum(self.costs.cycles(ops) for part, ops in self.ops.items()
+                                  if part in OFF_REPLY_PATH_PARTS)
+
     def total_ops(self) -> OpCount:
         """All operations of the tick, summed over the parts."""
         total = ZERO_OPS
@@ -436,7 +443,9 @@ def compute_ops(
 
 # =========================================================================== frames
 #: How far the handler got with a received frame before accepting or rejecting it.
-RX_STAGES = ("unknown", "length", "crc", "stale", "repeated", "range", "accepted")
+RX_STAGES = ("unknown", "length", "crc", "range", "auth", "stale", "repeated", "accepted")
+#: Stages a frame reaches after its MAC was checked (with SecOC on).
+_MAC_CHECKED_STAGES = frozenset({"auth", "stale", "repeated", "accepted"})
 _JOINT_SUFFIX = re.compile(r"_J(\d+)$")
 _CHECKED_FIELDS = ("Crc",)
 _COUNTER_FIELDS = ("Tick", "Alive")
@@ -496,10 +505,11 @@ def _add_parts(total: dict[str, OpCount], more: Mapping[str, OpCount]) -> dict[s
 
 def rx_frame_ops(
     name: str | None, length_bytes: int, stage: str = "accepted", n: int = N_JOINTS,
-    drive_mode: str = "current",
+    drive_mode: str = "current", auth: bool = False,
 ) -> dict[str, OpCount]:
     """One received frame up to ``stage`` (:data:`RX_STAGES`; ``name`` None = unknown ID),
-    in parts ``frame_io``, ``crc``, ``decode``.
+    in parts ``frame_io``, ``crc``, ``decode`` and, with ``auth``, the MAC check
+    (:func:`mac_verify_ops`: part ``auth`` for SYNC, ``auth_rx`` for the frames before it).
 
     frame_io: the FIFO loop, header (ID, DLC/flags: 2 io words), dispatch on the ID,
     length check, payload words copied from the controller to RAM. crc: table CRC over
@@ -515,30 +525,93 @@ def rx_frame_ops(
     words = _words(length_bytes)
     frame_io = frame_io + OpCount(io_word=words, store=words)
     crc = _crc_ops(length_bytes) + OpCount(load=1, int_alu=1, branch=1)
-    if stage == "crc":
-        return {"frame_io": frame_io, "crc": crc}
+    parts = {"frame_io": frame_io, "crc": crc}
+    if auth and stage in _MAC_CHECKED_STAGES:
+        parts[_rx_auth_part(name)] = mac_verify_ops(name)
+    if stage in ("crc", "auth"):
+        return parts
     decode = OpCount(load=1, int_alu=2, branch=1)
     if stage in ("stale", "repeated"):
-        return {"frame_io": frame_io, "crc": crc, "decode": decode}
+        return {**parts, "decode": decode}
     for signal in _used_signals(database_message(name), n, drive_mode):
         if signal.name not in _COUNTER_FIELDS:
             decode = decode + _signal_decode_ops(signal)
     decode = decode + OpCount(store=1)  # the accepted counter
-    return {"frame_io": frame_io, "crc": crc, "decode": decode}
+    return {**parts, "decode": decode}
 
 
-def tx_frame_ops(name: str, n: int = N_JOINTS, drive_mode: str = "current") -> dict[str, OpCount]:
+def tx_frame_ops(name: str, n: int = N_JOINTS, drive_mode: str = "current",
+                 auth: bool = False) -> dict[str, OpCount]:
     """One sent frame, in parts ``encode`` (the used signals), ``crc`` (and its store),
-    ``frame_io`` (header, payload words and the transmit request to the controller)."""
+    ``frame_io`` (header, payload words and the transmit request to the controller) and,
+    with ``auth``, its MAC (:func:`mac_sign_ops`: part ``auth`` for COMMAND,
+    ``auth_status`` for STATUS, which is signed after COMMAND is queued)."""
     message = database_message(name)
     encode = ZERO_OPS
     for signal in _used_signals(message, n, drive_mode):
         encode = encode + _signal_encode_ops(signal)
-    return {
+    parts = {
         "encode": encode,
         "crc": _crc_ops(message.length) + OpCount(store=1),
         "frame_io": OpCount(io_word=2 + _words(message.length) + 1),
     }
+    if auth:
+        parts["auth" if name == "COMMAND" else "auth_status"] = mac_sign_ops(name)
+    return parts
+
+
+# =========================================================================== SecOC
+#: Parts of an authenticated tick that are not on the way from SYNC to COMMAND: the MACs
+#: of SENSOR and REFERENCE are checked in their own receive interrupts as they arrive
+#: (the DSP idles then), STATUS is signed once COMMAND is queued.
+OFF_REPLY_PATH_PARTS = frozenset({"auth_rx", "auth_status"})
+
+
+def aes128_block_ops() -> OpCount:
+    """One AES-128 block encryption by 32-bit T-tables (key schedule and tables made at ARM).
+
+    9 full rounds × 4 columns × (4 byte extracts, one MP rotate-and-mask each; 4 table
+    loads; 3 xors; the round-key word loaded and xored); the last round by S-box bytes:
+    16 × (extract, byte load, shift into place, or) plus 4 round-key words; the initial
+    AddRoundKey (4 loads, 4 xors); the round loop (10 iterations). 578 cycles at the C80
+    table, in line with published 32-bit T-table AES (roughly 500–700 cycles a block)."""
+    full_round = 4 * OpCount(int_alu=4 + 3 + 1, load=4 + 1)
+    last_round = 16 * OpCount(int_alu=3, load=1) + OpCount(load=4, int_alu=4)
+    add_round_key = OpCount(load=4, int_alu=4)
+    return 9 * full_round + last_round + add_round_key + 10 * LOOP
+
+
+def cmac_ops(blocks: int) -> OpCount:
+    """AES-CMAC over ``blocks`` blocks (subkeys K1/K2 made at ARM): each block loaded and
+    xored into the state, then encrypted; the last one also xored with its subkey."""
+    per_block = OpCount(load=4, int_alu=4) + aes128_block_ops() + LOOP
+    return blocks * per_block + OpCount(load=4, int_alu=4)
+
+
+def _cmac_blocks(name: str) -> int:
+    from dualarm_hil.protocol.secoc import layouts  # late: it imports the crypto library
+
+    return layouts()[database_message(name).frame_id].cmac_blocks
+
+
+def mac_verify_ops(name: str) -> OpCount:
+    """Check one received frame's truncated MAC (compare 2 words) and its freshness (newer
+    than the last verified: load, subtract, compare, store); frames before SYNC also pay
+    their own receive interrupt."""
+    ops = cmac_ops(_cmac_blocks(name)) + OpCount(load=3, int_alu=4, branch=2, store=1)
+    if _rx_auth_part(name) == "auth_rx":
+        ops = ops + OpCount(interrupt_entry=1, interrupt_exit=1)
+    return ops
+
+
+def mac_sign_ops(name: str) -> OpCount:
+    """Sign one sent frame: its CMAC and the 2 MAC words stored (the CRC is then taken over
+    the signed payload, as without SecOC)."""
+    return cmac_ops(_cmac_blocks(name)) + OpCount(store=2)
+
+
+def _rx_auth_part(name: str) -> str:
+    return "auth" if name == "SYNC" else "auth_rx"
 
 
 def database_message(name: str) -> Message:
@@ -562,24 +635,26 @@ def interrupt_ops() -> OpCount:
     return OpCount(interrupt_entry=1, interrupt_exit=1, io_word=1, branch=1)
 
 
-def io_ops(n: int, drive_mode: str = "current") -> dict[str, OpCount]:
+def io_ops(n: int, drive_mode: str = "current", auth: bool = False) -> dict[str, OpCount]:
     """Interrupt and frame work of one nominal tick (the expected frames, all accepted),
-    in parts ``interrupt``, ``frame_io``, ``crc``, ``decode``, ``encode``."""
+    in parts ``interrupt``, ``frame_io``, ``crc``, ``decode``, ``encode`` (and the MAC parts
+    with ``auth``)."""
     parts: dict[str, OpCount] = {"interrupt": interrupt_ops()}
     for name in rx_frame_names(n):
         length = database_message(name).length
-        _add_parts(parts, rx_frame_ops(name, length, "accepted", n, drive_mode))
+        _add_parts(parts, rx_frame_ops(name, length, "accepted", n, drive_mode, auth))
     for name in TX_FRAME_NAMES:
-        _add_parts(parts, tx_frame_ops(name, n, drive_mode))
+        _add_parts(parts, tx_frame_ops(name, n, drive_mode, auth))
     return parts
 
 
 def cycles_per_tick(
     kind: str, n: int, structure: str = "decentralized", drive_mode: str = "current",
-    costs: CostTable = C80_COSTS, clock: DspClock = DEFAULT_CLOCK,
+    costs: CostTable = C80_COSTS, clock: DspClock = DEFAULT_CLOCK, auth: bool = False,
 ) -> CycleCount:
-    """Modelled cycles of one nominal tick: interrupt, frames in and out, the controller."""
-    parts = io_ops(n, drive_mode)
+    """Modelled cycles of one nominal tick: interrupt, frames in and out, the controller
+    (and, with ``auth``, every frame's MAC)."""
+    parts = io_ops(n, drive_mode, auth)
     _add_parts(parts, compute_ops(kind, n, structure, drive_mode))
     return CycleCount(parts, costs, clock)
 
@@ -602,10 +677,11 @@ RxKey = tuple[str | None, int, str]
 class TickCycles:
     """The modelled cost of one actual tick (from :class:`TickMeter`).
 
-    | quantity | unit                          |
-    |----------|-------------------------------|
-    | cycles   | instruction cycles (total)    |
-    | time_s   | s at the meter's cycle time   |
+    | quantity      | unit                                                   |
+    |---------------|--------------------------------------------------------|
+    | cycles        | instruction cycles (total)                             |
+    | time_s        | s at the meter's cycle time                            |
+    | reply_cycles  | cycles from SYNC to COMMAND queued (= cycles w/o SecOC) |
 
     :meth:`breakdown` gives the same tick as a :class:`CycleCount` with its operations per
     part (built on demand: the hot path only adds precomputed integers).
@@ -617,6 +693,12 @@ class TickCycles:
     frames: tuple[RxKey, ...] = field(repr=False, compare=False)
     computed: bool = False
     saturated: int = 0
+    reply_cycles: int = 0
+
+    @property
+    def reply_time_s(self) -> float:
+        """Modelled time from the SYNC interrupt until COMMAND is queued."""
+        return self.meter.clock.time_s(self.reply_cycles)
 
     def breakdown(self) -> CycleCount:
         """Operations per part of this tick; its ``cycles`` equal :attr:`cycles`."""
@@ -635,14 +717,14 @@ class TickMeter:
     def __init__(
         self, kind: str, structure: str = "decentralized", drive_mode: str = "current",
         n: int = N_JOINTS, costs: CostTable = C80_COSTS, clock: DspClock = DEFAULT_CLOCK,
-        options: LawOptions = LawOptions(),
+        options: LawOptions = LawOptions(), auth: bool = False,
     ) -> None:
         self.n, self.costs, self.clock = n, costs, clock
-        self.options = options
+        self.options, self.auth = options, auth
         self._interrupt: dict[str, OpCount] = {"interrupt": interrupt_ops()}
         self._interrupt_cycles = self._cycles(self._interrupt)
         self.configure(kind, structure, drive_mode)
-        self._pending_cycles = 0
+        self._pending_cycles = self._pending_off_path = 0
         self._pending_frames: list[RxKey] = []
 
     def _cycles(self, parts: Mapping[str, OpCount]) -> int:
@@ -657,14 +739,22 @@ class TickMeter:
         self._compute_cycles: dict[int, int] = {}
         self._rx_ops: dict[RxKey, dict[str, OpCount]] = {}
         self._rx_cycles: dict[RxKey, int] = {}  # the rx cost depends on the drive mode
+        self._rx_off_path: dict[RxKey, int] = {}
         tx: dict[str, OpCount] = {}
         for name in TX_FRAME_NAMES:
-            _add_parts(tx, tx_frame_ops(name, self.n, drive_mode))
+            _add_parts(tx, tx_frame_ops(name, self.n, drive_mode, self.auth))
         self._tx = tx
         self._fixed_cycles = self._interrupt_cycles + self._cycles(tx)
+        self._fixed_off_path = self._off_path(tx)
+
+    def _off_path(self, parts: Mapping[str, OpCount]) -> int:
+        return sum(self.costs.cycles(ops) for part, ops in parts.items()
+                   if part in OFF_REPLY_PATH_PARTS)
 
     def _rx(self, key: RxKey) -> int:
-        ops = self._rx_ops[key] = rx_frame_ops(key[0], key[1], key[2], self.n, self.drive_mode)
+        ops = self._rx_ops[key] = rx_frame_ops(key[0], key[1], key[2], self.n, self.drive_mode,
+                                               self.auth)
+        self._rx_off_path[key] = self._off_path(ops)
         cycles = self._rx_cycles[key] = self._cycles(ops)
         return cycles
 
@@ -680,6 +770,7 @@ class TickMeter:
         key = (name, length_bytes, stage)
         cycles = self._rx_cycles.get(key)
         self._pending_cycles += cycles if cycles is not None else self._rx(key)
+        self._pending_off_path += self._rx_off_path[key]
         self._pending_frames.append(key)
 
     def tick(self, computed: bool, saturated: int = 0) -> TickCycles:
@@ -689,9 +780,11 @@ class TickMeter:
             compute = self._compute_cycles.get(saturated)
             cycles += compute if compute is not None else self._compute(saturated)
         frames = tuple(self._pending_frames)
-        self._pending_cycles = 0
+        reply_cycles = cycles - self._pending_off_path - self._fixed_off_path
+        self._pending_cycles = self._pending_off_path = 0
         self._pending_frames.clear()
-        return TickCycles(cycles, self.clock.time_s(cycles), self, frames, computed, saturated)
+        return TickCycles(cycles, self.clock.time_s(cycles), self, frames, computed, saturated,
+                          reply_cycles)
 
     def breakdown(self, frames: tuple[RxKey, ...], computed: bool, saturated: int) -> CycleCount:
         """The tick of ``frames`` (and the compute, when ``computed``) per part."""

@@ -17,6 +17,7 @@ from dualarm_hil.dsp_target.budget import (
     BudgetError,
     CycleCount,
     DspClock,
+    aes128_block_ops,
     cycles_per_tick,
 )
 from dualarm_hil.paper.parameters import DSP_CYCLE_S, JOINTS_PER_ARM, SAMPLING_PERIOD_S
@@ -24,6 +25,9 @@ from dualarm_hil.protocol.frames import CONTROLLER_NAMES, DRIVE_MODE_NAMES, STRU
 
 if TYPE_CHECKING:
     from dualarm_hil.dsp_target.controller import ControlLaw
+    from dualarm_hil.dsp_target.target import TargetConfig
+    from dualarm_hil.protocol.bus import BusSpec
+    from dualarm_hil.protocol.secoc import SecOc
 
 #: (label, kind, structure) of the budget table's controllers.
 BUDGET_CONTROLLERS = (
@@ -51,19 +55,21 @@ def _positive(name: str, value: float) -> float:
 
 
 def _budget_rows(
-    period_s: float, clock: DspClock, drive_mode: str, max_share: float
+    period_s: float, clock: DspClock, drive_mode: str, max_share: float, auth: bool = False
 ) -> list[dict[str, object]]:
     rows: list[dict[str, object]] = []
     for label, kind, structure in BUDGET_CONTROLLERS:
         for n in BUDGET_JOINTS:
             if kind == "computed-torque" and n % JOINTS_PER_ARM:
                 continue  # the RNE models whole arms
-            count: CycleCount = cycles_per_tick(kind, n, structure, drive_mode, C80_COSTS, clock)
+            count: CycleCount = cycles_per_tick(kind, n, structure, drive_mode, C80_COSTS, clock,
+                                                auth)
             rows.append({
                 "controller": label,
                 "n": n,
                 "cycles": count.cycles,
                 "time_us": count.time_s * 1e6,
+                "reply_us": clock.time_s(count.reply_cycles) * 1e6,
                 "share_of_period": count.share_of_period(period_s),
                 "shortest_period_us": count.shortest_period_s(max_share) * 1e6,
                 "fits": count.fits(period_s, max_share),
@@ -72,19 +78,25 @@ def _budget_rows(
     return rows
 
 
-def _print_table(rows: list[dict[str, object]], period_s: float, clock: DspClock) -> None:
+def _print_table(rows: list[dict[str, object]], period_s: float, clock: DspClock,
+                 auth: bool = False) -> None:
     click.echo(
         f"DSP cycle budget per tick (TMS320C80 MP cost table, {clock.cycle_s * 1e9:g} ns/cycle, "
-        f"period {period_s * 1e3:g} ms)"
+        f"period {period_s * 1e3:g} ms{', SecOC on every frame' if auth else ''})"
     )
     header = f"{'controller':<24}{'n':>3}{'cycles':>9}{'time µs':>10}{'share':>8}"
-    click.echo(header + f"{'shortest period µs':>20}{'fits':>6}")
+    click.echo(header + f"{'SYNC→COMMAND µs':>17}{'shortest period µs':>20}{'fits':>6}")
     for row in rows:
         click.echo(
             f"{row['controller']!s:<24}{row['n']:>3}{row['cycles']:>9}{row['time_us']:>10.1f}"
-            f"{row['share_of_period']:>8.1%}{row['shortest_period_us']:>20.1f}"
-            f"{'yes' if row['fits'] else 'NO':>6}"
+            f"{row['share_of_period']:>8.1%}{row['reply_us']:>17.1f}"
+            f"{row['shortest_period_us']:>20.1f}{'yes' if row['fits'] else 'NO':>6}"
         )
+    if auth:
+        block = C80_COSTS.cycles(aes128_block_ops())
+        click.echo(f"SecOC: AES-128-CMAC, {block} cycles per AES block; the MACs of SENSOR and "
+                   "REFERENCE are checked in their own receive interrupts and STATUS is signed "
+                   "after COMMAND, off the SYNC→COMMAND path")
 
 
 @click.command()
@@ -96,9 +108,12 @@ def _print_table(rows: list[dict[str, object]], period_s: float, clock: DspClock
               show_default=True, help="Output stage: current drive or PWM duty.")
 @click.option("--max-share", type=float, default=1.0, show_default=True,
               help="Share of the period the tick may use (0..1].")
+@click.option("--auth", is_flag=True,
+              help="Add SecOC (AES-128-CMAC) on every frame, as `run --auth`.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of the table.")
 def budget(
-    period_s: float, clock_ns: float, drive_mode: str, max_share: float, as_json: bool
+    period_s: float, clock_ns: float, drive_mode: str, max_share: float, auth: bool,
+    as_json: bool,
 ) -> None:
     """Cycles per tick of each controller for n = 2, 4, 8 joints, against the period."""
     _positive("--period", period_s)
@@ -107,7 +122,7 @@ def budget(
         raise click.BadParameter(f"{max_share!r}: allowed is (0, 1]", param_hint="--max-share")
     clock = DspClock(cycle_s=clock_ns * 1e-9)
     try:
-        rows = _budget_rows(period_s, clock, drive_mode, max_share)
+        rows = _budget_rows(period_s, clock, drive_mode, max_share, auth)
     except BudgetError as error:
         raise click.UsageError(str(error)) from error
     if as_json:
@@ -116,11 +131,13 @@ def budget(
             "cycle_s": clock.cycle_s,
             "drive_mode": drive_mode,
             "max_share": max_share,
+            "auth": auth,
+            "aes_block_cycles": C80_COSTS.cycles(aes128_block_ops()),
             "cost_table": dict(C80_COSTS.rows()),
             "rows": rows,
         }, indent=2))
         return
-    _print_table(rows, period_s, clock)
+    _print_table(rows, period_s, clock, auth)
 
 
 # --------------------------------------------------------------------------- target
@@ -191,6 +208,7 @@ def target(
     from dualarm_hil.dsp_target.controller import make_controller
     from dualarm_hil.dsp_target.gains import ControllerError
     from dualarm_hil.dsp_target.target import Target, TargetConfig, TargetConfigError
+    from dualarm_hil.protocol.benchlock import ChannelBusyError, claim
     from dualarm_hil.protocol.bus import BusError, BusSpec, open_bus
     from dualarm_hil.protocol.errors import ConfigError
     from dualarm_hil.protocol.secoc import SecOc, parse_key, read_key_file
@@ -219,9 +237,25 @@ def target(
     except (BusError, ControllerError, TargetConfigError, BudgetError, ConfigError) as error:
         raise click.UsageError(str(error)) from error
     try:
+        channel = claim(spec, "target")
+    except ChannelBusyError as error:
+        raise click.ClickException(str(error)) from error
+    try:
         bus = open_bus(spec)
     except (can.CanError, OSError, ValueError) as error:
+        channel.release()
         raise click.ClickException(f"cannot open bus {bus_spec!r}: {error}") from error
+    with channel:
+        return _serve(bus, spec, controller, config, secoc, kind, structure, drive_mode,
+                      period_s)
+
+
+def _serve(bus: can.BusABC, spec: BusSpec, controller: ControlLaw, config: TargetConfig,
+           secoc: SecOc | None, kind: str, structure: str, drive_mode: str,
+           period_s: float) -> int:
+    """Answer SYNCs until SIGTERM or SIGINT; the exit code."""
+    from dualarm_hil.dsp_target.target import Target
+
     stop = _StopFlag()
     previous = {sig: signal.signal(sig, stop.handler) for sig in (signal.SIGTERM, signal.SIGINT)}
     runner = Target(bus, controller, config, secoc=secoc)

@@ -51,9 +51,12 @@ REFERENCE frame of a tick (neither is then used for the tick). With a
 
 Cycles. :class:`dsp_target.budget.TickMeter` charges every frame handled since the last
 SYNC up to the stage it reached, the interrupt, the controller (when computed) and the
-replies; STATUS.DspCycles carries the total. An overrun (cycles · cycle_s >
+replies; STATUS.DspCycles carries the cycles from the SYNC interrupt to COMMAND queued
+(the total without SecOC; with it, the MAC checks of the frames before SYNC run in their
+own receive interrupts and STATUS is signed after COMMAND is queued, so those are off
+that path: ``budget.OFF_REPLY_PATH_PARTS``). An overrun (total cycles · cycle_s >
 max_share · period_s) is counted; with ``hold_compute`` the reply is held until the SYNC's
-arrival plus the modelled compute time, so an overrun makes it late by the excess.
+arrival plus the modelled time to COMMAND, so an overrun makes it late by the excess.
 """
 
 from __future__ import annotations
@@ -124,7 +127,7 @@ MODE_OF_DRIVE = {name: mode for mode, name in DRIVE_OF_MODE.items()}
 #: python-can / FrameError kind → the budget's receive stage.
 STAGE_OF_KIND = {
     "unknown": "unknown", "length": "length", "crc": "crc", "range": "range",
-    "stale": "stale", "repeated": "repeated", "sequence": "stale", "auth": "crc",
+    "stale": "stale", "repeated": "repeated", "sequence": "stale", "auth": "auth",
     "conflict": "repeated", "refused": "range",
 }
 #: States an ARM may arm from (ARMED: the host repeating its ARM until it sees ARMED).
@@ -294,6 +297,7 @@ class Target:
         self.meter = TickMeter(
             controller.kind, self.config.structure, self.drive_mode, N_JOINTS,
             self.config.costs, self.config.dsp_clock, law_options(controller.gains),
+            auth=secoc is not None,
         )
         self._guards = SequenceGuards(codec.COUNTER_WIDTH_BITS)
         self._pending: dict[int, SensorFrame | ReferenceFrame] = {}
@@ -513,8 +517,8 @@ class Target:
         if config.dsp_clock.time_s(cycles.cycles) > config.max_share * config.period_s:
             self.stats.overruns += 1
         if self.config.hold_compute:
-            self.clock.sleep_until(arrival_s + cycles.time_s)
-        self._reply(tick, command, cycles.cycles)
+            self.clock.sleep_until(arrival_s + cycles.reply_time_s)
+        self._reply(tick, command, cycles.reply_cycles)
         if self._after_reply is not None:
             self._after_reply()
 

@@ -210,7 +210,23 @@ def _check_task(config: RunConfig) -> None:
 
 
 #: The rule of every key that has one (types are checked by the fields' types).
+#: Longest scenario name (it names the run, the summary and, sanitized, the run directory).
+MAX_SCENARIO_NAME_CHARS = 128
+
+
+def _scenario_name(key: str, value: Any) -> None:
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigError(f"{key}: a name of 1..{MAX_SCENARIO_NAME_CHARS} characters, "
+                          f"got {value!r}")
+    if len(value) > MAX_SCENARIO_NAME_CHARS:
+        raise ConfigError(f"{key}: the name has {len(value)} characters, allowed at most "
+                          f"{MAX_SCENARIO_NAME_CHARS}")
+    if not value.isprintable():
+        raise ConfigError(f"{key}: {value!r} has control characters")
+
+
 _RULES: dict[str, Callable[[str, Any], None]] = {
+    "scenario": _scenario_name,
     "controller": _choice(CONTROLLER_NAMES),
     "structure": _choice(STRUCTURE_NAMES),
     "drive": _choice(DRIVE_MODE_NAMES),
@@ -325,9 +341,14 @@ def load_scenario(name_or_path: str) -> RunConfig:
     """Read and validate a scenario file."""
     path = resolve_scenario_path(name_or_path)
     try:
-        values = tomllib.loads(path.read_text())
+        values = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"scenario: {path} is not valid TOML: {error}") from error
+    except UnicodeDecodeError as error:
+        raise ConfigError(f"scenario: {path} is not UTF-8 text (byte {error.start}: "
+                          f"{error.reason}); TOML files are UTF-8") from None
+    except OSError as error:
+        raise ConfigError(f"scenario: cannot read {path}: {error.strerror}") from None
     values.setdefault("scenario", path.stem)
     return config_from_mapping(values).validate()
 

@@ -39,10 +39,11 @@ from dualarm_hil.host.integrity import HostIntegrity
 from dualarm_hil.host.linktiming import LinkTiming, link_timing
 from dualarm_hil.host.logformats import bus_log_file_name, open_bus_log
 from dualarm_hil.host.outcomes import LATE_HORIZON_PERIODS
-from dualarm_hil.host.rundir import RunDirError, new_run_dir, write_summary
+from dualarm_hil.host.rundir import ERROR_ROWS, RunDirError, new_run_dir, write_summary
 from dualarm_hil.host.target_proc import Babbler, ManagedTarget
 from dualarm_hil.host.telemetry import TelemetryWriter
 from dualarm_hil.paper.parameters import DSP_CYCLE_S, N_JOINTS
+from dualarm_hil.protocol.benchlock import claim_free
 from dualarm_hil.protocol.bus import BusSpec, open_bus
 from dualarm_hil.protocol.codec import controller_named, drive_mode_named
 from dualarm_hil.protocol.secoc import SecOc, new_key
@@ -182,9 +183,8 @@ def summarize(config: RunConfig, host: Host | None, model: LinkTiming, wall_time
         "exit_reason": exit_reason,
     }
     if host is None:
-        empty = [None] * N_JOINTS
-        summary.update(rms_position_error_rad=empty, max_position_error_rad=empty,
-                       rms_velocity_error_rad_s=empty, peak_current_a=empty, late_commands=0,
+        summary.update({key: [None] * N_JOINTS for key in ERROR_ROWS})
+        summary.update(late_commands=0,
                        missing_commands=0, frames_rejected={"host": {}, "target": {}, "total": 0},
                        dsp_cycles_max=0, dsp_budget_fraction_max=0.0, safe_state=None)
         return summary
@@ -260,16 +260,37 @@ def with_start_time(config: RunConfig) -> RunConfig:
 
 def execute_run(config: RunConfig, out: Path | None = None, progress: bool = True,
                 plot: bool = True, with_target: bool = True, gui: bool = False,
-                force: bool = False) -> RunResult:
-    """Run the bench once; never raises for a run-time failure (it is in the exit code)."""
+                force: bool = False, auth_key: bytes | None = None) -> RunResult:
+    """Run the bench once; never raises for a run-time failure (it is in the exit code).
+
+    ``auth_key``: the key shared with a target started by hand (``host --auth-key``); a
+    started target gets a new random key per run."""
     config = with_start_time(config.validate())
-    if config.auth and not with_target:
-        raise ConfigError("auth: a target started by hand cannot receive the run's key yet; "
-                          "use `dualarm-hil run --auth`")
+    if config.auth and not with_target and auth_key is None:
+        raise ConfigError("auth: a target started by hand shares its key through a file: "
+                          "`dualarm-hil keygen FILE`, then `target --auth FILE` and "
+                          "`host --auth-key FILE`")
     if with_target:
         _check_gains(config)
     spec = parse_bus(config)
     timing = link_timing(spec, config.period_s)
+    channel = claim_free(spec, "host", ("target",) if with_target else ())
+    try:
+        if channel.spec != spec:
+            click.echo(f"dualarm-hil: channel {spec.channel} has an active bench; this run "
+                       f"uses {channel.spec.channel}", err=True)
+            spec = channel.spec
+            config = dataclasses.replace(config, bus=spec.to_text())
+        return _run_on_channel(config, spec, timing, out, progress, plot, with_target, gui,
+                               force, auth_key)
+    finally:
+        channel.release()
+
+
+def _run_on_channel(config: RunConfig, spec: BusSpec, timing: LinkTiming, out: Path | None,
+                    progress: bool, plot: bool, with_target: bool, gui: bool, force: bool,
+                    auth_key: bytes | None) -> RunResult:
+    """:func:`execute_run` once this process holds the channel's host place."""
     try:
         run_dir = new_run_dir(out, config.scenario, force)
     except RunDirError as error:
@@ -282,7 +303,10 @@ def execute_run(config: RunConfig, out: Path | None = None, progress: bool = Tru
     target: ManagedTarget | None = None
     clock = make_clock(config.clock, timing, config.start_unix_s)
     babbler = clock.babble_processes(spec.to_text())
-    auth_key = new_key() if config.auth else None  # in memory and the target's stdin only
+    if not config.auth:
+        auth_key = None
+    elif with_target:
+        auth_key = new_key()  # in memory and the target's stdin only
     exit_code, reason, complete = EXIT_OK, "completed", False
     try:
         with _stop_on_signals():
@@ -300,6 +324,10 @@ def execute_run(config: RunConfig, out: Path | None = None, progress: bool = Tru
                     target.start()
                 host = build_host(config, bus, clock, run_dir, target, spec.channel, babbler,
                                   gui, auth_key)
+                if target is None:
+                    click.echo(f"dualarm-hil host: waiting for the target on {spec.to_text()} "
+                               f"(up to {config.start_timeout_s:g} s; start it with "
+                               f"`dualarm-hil target --bus {spec.to_text()}`)", err=True)
                 host.arm_target(timeout_s=config.start_timeout_s)
                 clock.warm_up(host)
                 exit_code, reason, complete = _loop(config, host, progress, run_dir)
@@ -308,7 +336,9 @@ def execute_run(config: RunConfig, out: Path | None = None, progress: bool = Tru
                     host.disarm_target()
                 bus.shutdown()
     except TargetNotResponding as error:
-        exit_code, reason = EXIT_TARGET, f"target failed to start: {error}"
+        exit_code, reason = EXIT_TARGET, (
+            f"target failed to start: {error}" if with_target else
+            f"no target answered on {spec.to_text()} within {config.start_timeout_s:g} s")
     except _BusStartError as error:
         exit_code, reason = EXIT_TARGET, str(error)
     except _Interrupted as error:
@@ -444,7 +474,10 @@ def safe_state_text(safe_state: dict[str, Any] | None) -> str:
 
 
 def summary_table(summary: dict[str, Any]) -> str:
-    """The end-of-run table: per joint errors and current, then the counters."""
+    """The end-of-run table: per joint errors and current, then the counters (only the
+    exit line when no tick ran: no table of zeros)."""
+    if not summary["ticks"]:
+        return f"no tick ran\nexit: {summary['exit_reason']}"
     lines = [f"{'joint':>5} {'RMS pos err (mrad)':>19} {'max pos err (mrad)':>19} "
              f"{'RMS vel err (rad/s)':>20} {'peak current (A)':>17}"]
     for j in range(summary["joints"]):

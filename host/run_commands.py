@@ -111,18 +111,34 @@ def _out_dir(ctx: click.Context, param: click.Parameter, value: str | None) -> P
     return Path(value)
 
 
+class _BusUnavailable(click.ClickException):
+    """The run's channel has an active bench: a bus start failure (exit 3)."""
+
+    exit_code = 3
+
+
 def _execute(scenario: str, out: Path | None, plot: bool, as_json: bool,
-             with_target: bool, overrides: dict[str, Any]) -> int:
+             with_target: bool, overrides: dict[str, Any], auth_key: Path | None = None) -> int:
     from dualarm_hil.host.run import execute_run, summary_table
+    from dualarm_hil.protocol.benchlock import ChannelBusyError
 
     mcap, gui = bool(overrides.pop("mcap", False)), bool(overrides.pop("gui", False))
     force = bool(overrides.pop("force", False))
     try:
+        key = None
+        if auth_key is not None:
+            from dualarm_hil.protocol.secoc import read_key_file
+
+            key = read_key_file(auth_key)
+            overrides["auth"] = True
         config = build_config(scenario, overrides)
         result = execute_run(config, out=out, progress=not as_json and sys.stderr.isatty(),
-                             plot=plot, with_target=with_target, gui=gui, force=force)
+                             plot=plot, with_target=with_target, gui=gui, force=force,
+                             auth_key=key)
     except ConfigError as error:
         raise click.UsageError(str(error)) from error
+    except ChannelBusyError as error:
+        raise _BusUnavailable(str(error)) from error
     if mcap and result.summary.get("ticks"):
         from dualarm_hil.host.export import export_mcap, summary_line
 
@@ -145,9 +161,29 @@ def run(scenario: str, out: Path | None, plot: bool, as_json: bool, **overrides:
 
 @click.command("host")
 @_run_options
-def host(scenario: str, out: Path | None, plot: bool, as_json: bool, **overrides: Any) -> int:
+@click.option("--auth-key", "auth_key", type=click.Path(path_type=Path, dir_okay=False),
+              help="Authenticate every frame with the key in FILE (made by `dualarm-hil keygen "
+                   "FILE`, readable by you only), the one the target got with `--auth FILE`.")
+def host(scenario: str, out: Path | None, plot: bool, as_json: bool, auth_key: Path | None,
+         **overrides: Any) -> int:
     """Run the host alone against a target started by hand (`dualarm-hil target`)."""
-    return _execute(scenario, out, plot, as_json, False, overrides)
+    return _execute(scenario, out, plot, as_json, False, overrides, auth_key)
+
+
+@click.command("keygen")
+@click.argument("path", type=click.Path(path_type=Path, dir_okay=False))
+def keygen(path: Path) -> None:
+    """Write a new random SecOC key to PATH (mode 0600) for a hand-started pair:
+    `dualarm-hil target --auth PATH` and `dualarm-hil host --auth-key PATH`."""
+    from dualarm_hil.protocol.secoc import new_key, write_key_file
+
+    try:
+        write_key_file(path, new_key())
+    except FileExistsError:
+        raise click.UsageError(f"{path} exists; a key file is never overwritten") from None
+    except OSError as error:
+        raise click.UsageError(f"cannot write {path}: {error.strerror}") from None
+    click.echo(f"key written to {path} (readable by you only)")
 
 
 def _run_dir(path: Path) -> Path:
@@ -184,6 +220,12 @@ def compare(run_dirs: tuple[Path, ...], out: Path) -> None:
     click.echo(f"plot: {out}")
 
 
+def _mean_or_nan(values: list[float | None]) -> float:
+    """The mean of a run's per-joint row (NaN when it scored no tick: the row is null)."""
+    known = [v for v in values if v is not None]
+    return sum(known) / len(known) if len(known) == len(values) and known else float("nan")
+
+
 def compare_table(summaries: list[dict[str, Any]], labels: list[str]) -> str:
     """RMS position error (mrad) per joint, one column per run, and the mean."""
     width = max(14, *(len(label) + 2 for label in labels))
@@ -193,7 +235,7 @@ def compare_table(summaries: list[dict[str, Any]], labels: list[str]) -> str:
         cells = [s["rms_position_error_rad"][j] for s in summaries]
         lines.append(f"{j + 1:>5}" + "".join(
             f"{(c * 1e3 if c is not None else float('nan')):>{width}.3f}" for c in cells))
-    means = [sum(s["rms_position_error_rad"][:n_joints]) / n_joints for s in summaries]
+    means = [_mean_or_nan(s["rms_position_error_rad"][:n_joints]) for s in summaries]
     lines.append(" mean" + "".join(f"{m * 1e3:>{width}.3f}" for m in means))
     lines.append("(RMS position error, mrad)")
     return "\n".join(lines)

@@ -96,9 +96,11 @@ class ErrorStats:
         np.maximum(self._max_e, np.abs(position_error_rad), out=self._max_e)
         np.maximum(self._peak_i, np.abs(current_a), out=self._peak_i)
 
-    def as_dict(self) -> dict[str, list[float]]:
-        """The per-joint figures of summary.json."""
-        count = max(self.ticks, 1)
+    def as_dict(self) -> dict[str, list[float | None]]:
+        """The per-joint figures of summary.json (null for each when no tick was scored)."""
+        if self.ticks == 0:
+            return {key: [None] * self.n_joints for key in ERROR_ROWS}
+        count = self.ticks
         return {
             "rms_position_error_rad": _floats(np.sqrt(self._sum_sq_e / count)),
             "max_position_error_rad": _floats(self._max_e),
@@ -107,7 +109,12 @@ class ErrorStats:
         }
 
 
-def _floats(values: NDArray[np.float64]) -> list[float]:
+#: The per-joint rows of summary.json that :class:`ErrorStats` fills.
+ERROR_ROWS = ("rms_position_error_rad", "max_position_error_rad", "rms_velocity_error_rad_s",
+              "peak_current_a")
+
+
+def _floats(values: NDArray[np.float64]) -> list[float | None]:
     return [float(v) for v in values]
 
 

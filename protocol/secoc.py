@@ -19,8 +19,9 @@ through its standard input (an inherited pipe): never on the bus, never in the r
 directory, never on a command line. A hand-started pair shares it through a file only the
 user can read (:func:`read_key_file`).
 
-Cost on the target: :data:`AES_BLOCK_BYTES`-byte blocks, costed in
-:mod:`dsp_target.budget` (``cmac_block``).
+Cost on the target: :data:`AES_BLOCK_BYTES`-byte blocks (:attr:`SecOcLayout.cmac_blocks`),
+costed in :mod:`dsp_target.budget` (``aes128_block_ops``, ``mac_verify_ops``,
+``mac_sign_ops``; ``dualarm-hil budget --auth``).
 """
 
 from __future__ import annotations

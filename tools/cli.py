@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "plant-info": "dualarm_hil.host.commands:plant_info",
     "budget": "dualarm_hil.dsp_target.commands:budget",
     "target": "dualarm_hil.dsp_target.commands:target",
+    "keygen": "dualarm_hil.host.run_commands:keygen",
     "run": "dualarm_hil.host.run_commands:run",
     "host": "dualarm_hil.host.run_commands:host",
     "plot": "dualarm_hil.host.run_commands:plot",

@@ -38,9 +38,13 @@ def test_shipped_scenarios_load(name: str) -> None:
         ({"clock": "sundial"}, "clock"),
         ({"seed": 1.5}, "seed"),
         ({"uncertainty": float("nan")}, "uncertainty"),
+        ({"scenario": "x" * 129}, "scenario"),
+        ({"scenario": "a\x1b[2Jb"}, "scenario"),
+        ({"scenario": " "}, "scenario"),
     ],
     ids=["unknown-key", "bad-choice", "negative", "one-value", "wrong-type", "zero-period",
-         "few-substeps", "bad-clock", "float-seed", "nan"],
+         "few-substeps", "bad-clock", "float-seed", "nan", "long-name", "control-chars",
+         "blank-name"],
 )
 def test_bad_values_name_their_key(values: dict[str, object], key: str) -> None:
     with pytest.raises(ConfigError) as error:
@@ -69,6 +73,31 @@ def test_scenario_file_errors(tmp_path: Path) -> None:
         load_scenario(str(broken))
     with pytest.raises(ConfigError, match=r"^scenario:.*paper-joint-4kg"):
         load_scenario("no-such-scenario")
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "message"),
+    [
+        ("latin1.toml", b'description = "caf\xe9"\n', "not UTF-8 text"),
+        ("x" * 200 + ".toml", b"duration_s = 1.0\n", "the name has 200 characters"),
+    ],
+    ids=["not-utf8", "long-stem"],
+)
+def test_scenario_file_content_and_name_errors_are_one_line(
+        tmp_path: Path, name: str, content: bytes, message: str) -> None:
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(ConfigError, match=rf"^scenario: .*{message}") as error:
+        load_scenario(str(path))
+    assert "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize("name", ["a" * 300, "a" * 300 + ".toml", "nul\0byte"],
+                         ids=["too-long-for-the-system", "too-long-path", "nul"])
+def test_a_name_the_system_refuses_is_no_scenario(name: str) -> None:
+    with pytest.raises(ConfigError, match=r"^scenario: ") as error:
+        load_scenario(name)
+    assert len(str(error.value)) < 400
 
 
 def test_effective_config_round_trips_through_toml(tmp_path: Path) -> None:
