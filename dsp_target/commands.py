@@ -207,7 +207,7 @@ def target(
     """Run the DSP target: block on the bus, answer each SYNC with COMMAND and STATUS."""
     from dualarm_hil.dsp_target.controller import make_controller
     from dualarm_hil.dsp_target.gains import ControllerError
-    from dualarm_hil.dsp_target.target import Target, TargetConfig, TargetConfigError
+    from dualarm_hil.dsp_target.target import TargetConfig, TargetConfigError
     from dualarm_hil.protocol.benchlock import ChannelBusyError, claim
     from dualarm_hil.protocol.bus import BusError, BusSpec, open_bus
     from dualarm_hil.protocol.errors import ConfigError

@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from dualarm_hil.dsp_target.gains import ControllerError, GainSet
+from dualarm_hil.dsp_target.integral import ConditionalIntegral
 from dualarm_hil.dsp_target.rne import ArmDynamics
 from dualarm_hil.paper.parameters import N_JOINTS
 
@@ -38,17 +39,13 @@ class ComputedTorqueLaw:
         self.n_joints = n_joints
         kp, kd, ki = gains.computed_torque.gains((1.0,) * n_joints)
         self.kp, self.kd, self.ki = (np.array(v, dtype=F32) for v in (kp, kd, ki))
-        self._ts = F32(period_s)
         self._model = ArmDynamics()
-        self._integral = np.zeros(n_joints, dtype=F32)
-        self._integral_next = np.zeros(n_joints, dtype=F32)
-        self._keep = np.zeros(n_joints, dtype=np.bool_)
+        self._integral = ConditionalIntegral(n_joints, period_s)
         self.frozen = False
 
     def reset(self) -> None:
         """Integral back to zero."""
-        self._integral.fill(0.0)
-        self._integral_next.fill(0.0)
+        self._integral.reset()
 
     def compute(
         self,
@@ -59,17 +56,14 @@ class ComputedTorqueLaw:
         qdd_r_rad_s2: FloatArray,
     ) -> FloatArray:
         """τ (N·m, float32 (n,)) of the module docstring."""
-        np.multiply(error_rad, self._ts, out=self._integral_next)
-        self._integral_next += self._integral
+        integral = self._integral.advance(error_rad)
         accel = (qdd_r_rad_s2 + self.kd * error_rate_rad_s + self.kp * error_rad
-                 + self.ki * self._integral_next).astype(F32)
+                 + self.ki * integral).astype(F32)
         q = (q_r_rad - error_rad).astype(F32)
         qd = (qd_r_rad_s - error_rate_rad_s).astype(F32)
         return self._model.inverse_dynamics_nm(q, qd, accel)
 
     def commit(self, saturated: BoolArray) -> None:
         """Keep this tick's integral increment for the joints not saturated (unless frozen)."""
-        if self.frozen:
-            return
-        np.logical_not(saturated, out=self._keep)
-        np.copyto(self._integral, self._integral_next, where=self._keep)
+        if not self.frozen:
+            self._integral.commit(saturated)

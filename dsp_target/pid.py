@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from dualarm_hil.dsp_target.gains import ControllerError, GainSet
+from dualarm_hil.dsp_target.integral import ConditionalIntegral
 
 F32 = np.float32
 FloatArray = npt.NDArray[np.float32]
@@ -50,18 +51,14 @@ class PidLaw:
         self.kd = np.array(kd, dtype=F32)
         self.ki = np.array(ki, dtype=F32)
         self.inertia = np.array(inertia, dtype=F32)
-        self._ts = F32(period_s)
-        self._integral = np.zeros(n_joints, dtype=F32)
-        self._integral_next = np.zeros(n_joints, dtype=F32)
+        self._integral = ConditionalIntegral(n_joints, period_s)
         self._torque = np.zeros(n_joints, dtype=F32)
         self._scratch = np.zeros(n_joints, dtype=F32)
-        self._keep = np.zeros(n_joints, dtype=np.bool_)
         self.frozen = False
 
     def reset(self) -> None:
         """Integral back to zero."""
-        self._integral.fill(0.0)
-        self._integral_next.fill(0.0)
+        self._integral.reset()
 
     def compute(
         self,
@@ -72,21 +69,18 @@ class PidLaw:
         qdd_r_rad_s2: FloatArray,
     ) -> FloatArray:
         """τ (N·m, float32 (n,), overwritten next call); the reference is not fed forward."""
-        np.multiply(error_rad, self._ts, out=self._integral_next)
-        self._integral_next += self._integral
+        integral = self._integral.advance(error_rad)
         np.multiply(self.kp, error_rad, out=self._torque)
         np.multiply(self.kd, error_rate_rad_s, out=self._scratch)
         self._torque += self._scratch
-        np.multiply(self.ki, self._integral_next, out=self._scratch)
+        np.multiply(self.ki, integral, out=self._scratch)
         self._torque += self._scratch
         return self._torque
 
     def commit(self, saturated: BoolArray) -> None:
         """Keep this tick's integral increment for the joints not saturated (unless frozen)."""
-        if self.frozen:
-            return
-        np.logical_not(saturated, out=self._keep)
-        np.copyto(self._integral, self._integral_next, where=self._keep)
+        if not self.frozen:
+            self._integral.commit(saturated)
 
 
 class PidFfLaw(PidLaw):

@@ -36,8 +36,8 @@ def test_saturated_joint_keeps_its_integral() -> None:
     e, zero = np.full(8, 0.1, F32), np.zeros(8, F32)
     law.compute(e, zero, zero, zero, zero)
     law.commit(np.array([True] + [False] * 7))
-    assert law._integral[0] == 0.0  # J1's increment dropped
-    np.testing.assert_allclose(law._integral[1:], TS * 0.1, rtol=1e-6)
+    assert law._integral.value[0] == 0.0  # J1's increment dropped
+    np.testing.assert_allclose(law._integral.value[1:], TS * 0.1, rtol=1e-6)
 
 
 def test_needs_both_arms() -> None:
