@@ -4,8 +4,9 @@
     back over a Unix datagram socket pair, plain ``socket.send``/``recv`` between two Python
     processes; ``blocking`` both sides block in recv (what host and target do), ``spin`` the
     sending side polls. p50 per repetition, median over repetitions.
-(b) ``plant_period_us``: one control period of :class:`host.plant.DualArmPlant` (4 sub-steps
-    of the 8-joint arm with the scenario's 4 kg payloads), torque = gravity at the start pose.
+(b) ``plant_period_us``: one control period of :class:`host.plant.DualArmPlant` as the host
+    loop steps it (two Heun segments cut at the command's arrival) of the 8-joint arm with the
+    scenario's 4 kg payloads, torque = gravity at the start pose.
 (c) ``law_tick_us``: one ``Controller.step`` of the adaptive law (default gains) on the
     trajectory C reference and the counts of that reference.
 (d) ``codec_period_us``: the six frames of one period encoded and decoded once each
@@ -36,6 +37,8 @@ REPETITIONS = 5
 PLANT_PERIODS = 300
 LAW_TICKS = 2000
 CODEC_PERIODS = 2000
+#: Where COMMAND(k) arrives in its period with the default schedule (BENCHMARKS.md).
+ARRIVAL_FRACTION = 0.83
 SUBSTEPS = 4
 
 _ECHO = """
@@ -140,18 +143,21 @@ def interleaved_us(functions: dict[str, tuple[Callable[[], object], int]],
 
 
 def plant_period() -> dict[str, Any]:
-    """Floor (b): one period (4 sub-steps) of the scenario's 8-joint plant."""
+    """Floor (b): one period of the scenario's 8-joint plant as the host loop steps it:
+    two Heun segments, t_k → the command's arrival (0.83 ms) → t_{k+1}."""
     from dualarm_hil.host.plant import DualArmPlant, PlantConfig
 
     plant = DualArmPlant(PlantConfig(substeps=SUBSTEPS, uncertainty_factor=1.06,
                                      payload_kg=(4.0, 4.0)))
     try:
         plant.reset(seed=0)
-        torque = plant.gravity_torque_nm(plant.state.q_rad)
+        torque = np.asarray(plant.gravity_torque_nm(plant.state.q_rad), dtype=float)
+        period_s = plant.config.substep_s * SUBSTEPS
 
         def period() -> None:
-            for _ in range(SUBSTEPS):
-                plant.step(torque)
+            start_s = plant.time_s
+            plant.advance_to(start_s + ARRIVAL_FRACTION * period_s, torque)
+            plant.advance_to(start_s + period_s, torque)
 
         for _ in range(20):
             period()
@@ -159,7 +165,7 @@ def plant_period() -> dict[str, Any]:
     finally:
         plant.close()
     return {"plant_period_us": per_period_us, "plant_period_us_per_repetition": runs,
-            "periods": PLANT_PERIODS}
+            "periods": PLANT_PERIODS, "segments": 2}
 
 
 def law_inputs(ticks: int, n_joints: int = 8, period_s: float = 1e-3
@@ -202,11 +208,12 @@ def codec_period() -> dict[str, Any]:
     """Floor (d): encode + decode of one period's six frames with :mod:`protocol.codec`."""
     from dualarm_hil.protocol import codec
     from dualarm_hil.protocol.codec import DriveMode, TargetState
+    from dualarm_hil.protocol.errors import RejectCounters
 
     counts = [809600, -40480, 161920, 0, 8096, -8096, 1, -1]
     q = [0.1, -0.2, 0.3, -0.4, 0.5, -0.6, 0.7, -0.8]
     commands = [0.5, -1.0, 2.5, 0.0] * 2
-    rejects = [0] * 7
+    rejects = RejectCounters()
     decode = codec.decode
     tick = [0]
 

@@ -196,7 +196,7 @@ def goal_rows(results: Mapping[str, Any]) -> list[Row]:
         rows += [
             ("floor a: Unix datagram round trip p50 (µs, both block)",
              fmt(floor["round_trip_us"]["blocking_p50"]), "", ""),
-            ("floor b: plant period, 4 sub-steps (µs)", fmt(floor["plant_period_us"]), "", ""),
+            ("floor b: plant period, 2 Heun segments (µs)", fmt(floor["plant_period_us"]), "", ""),
             ("floor c: adaptive law tick (µs)", fmt(floor["law_tick_us"]), "", ""),
             ("floor d: codec, one period's 6 frames (µs)", fmt(floor["codec_period_us"]), "", ""),
             ("floor a+b+c+d (µs)", fmt(floor["sum_us"]), "", ""),

@@ -4,8 +4,9 @@ Each run is ``dualarm-hil run --clock wall`` (through :mod:`bench.runner`) with 
 watchdog set to its maximum (10 000 periods) so that a run that misses deadlines still
 completes and its misses are counted instead of ending it in the safe state; the default
 watchdog's verdict is reported apart from one short run. 2 kHz needs a faster data phase
-(CAN FD 1/10 Mbit/s: the default 1/5 Mbit/s schedule needs 0.75 ms of bus time per period
-and is refused at Ts = 0.5 ms).
+(CAN FD 1/12 Mbit/s: 0.463 ms of bus time per 0.5 ms period, 93 % load; the default 1/5
+Mbit/s schedule needs about 0.8 ms and 1/10 Mbit/s 0.51 ms since the 8-byte MAC field was
+added, so both are refused at Ts = 0.5 ms).
 
 Figures per run, from the run directory:
 
@@ -40,7 +41,7 @@ from bench.runner import launch
 from dualarm_hil.protocol import codec
 
 #: (rate Hz, duration s, bus data bit rate) of the runs.
-RATES = ((1000, 60.0, 5_000_000), (2000, 30.0, 10_000_000))
+RATES = ((1000, 60.0, 5_000_000), (2000, 30.0, 12_000_000))
 WATCHDOG_MAX_PERIODS = 10_000
 DEFAULT_WATCHDOG_DURATION_S = 2.0
 RUN_MARGIN_S = 120.0

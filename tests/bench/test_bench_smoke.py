@@ -187,3 +187,25 @@ def test_campaign_rows_split_the_overhead_per_task() -> None:
     rows = campaign.rows({"campaigns": [entry]})
     assert rows[0][1] == "0.40" and "2 worker(s)" in rows[0][0]
     assert rows[1][1] == "1.75" and "engine 0.25 s" in rows[1][3]
+
+
+def test_codec_floor_encodes_the_current_frames(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The floor's codec period builds every frame the DBC has now (it broke once when
+    STATUS grew from 7 to 11 reject counters)."""
+    from bench import floor
+
+    monkeypatch.setattr(floor, "CODEC_PERIODS", 5)
+    result = floor.codec_period()
+    assert result["frames"] == 6
+    assert result["codec_period_us"] > 0.0
+
+
+def test_every_wall_clock_rate_of_the_bench_has_a_feasible_schedule() -> None:
+    """The frames grew once (the MAC field) and the 2 kHz schedule stopped fitting."""
+    from bench.wallclock import RATES
+    from dualarm_hil.host.linktiming import link_timing
+    from dualarm_hil.protocol.bus import BusSpec
+
+    for rate_hz, _, data_bitrate in RATES:
+        spec = BusSpec(interface="uvcan", channel="x", data_bitrate=data_bitrate)
+        assert link_timing(spec, 1.0 / rate_hz).load < 1.0
