@@ -32,7 +32,7 @@ from dualarm_hil.host.sweep import (
     write_csv,
 )
 from dualarm_hil.tools.cli import main
-from tests.processes import alive
+from tests.processes import alive, survivors
 
 # --------------------------------------------------------------------------- grid expansion
 
@@ -398,10 +398,7 @@ def test_ctrl_c_stops_every_run_and_target(tmp_path: Path) -> None:
             os.killpg(sweep.pid, signal.SIGKILL)
     assert sweep.returncode == 130, stderr
     assert "interrupted" in stderr
-    deadline = time.monotonic() + 10
-    while any(alive(pid) for pid in seen) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not [pid for pid in seen if alive(pid)]
+    assert not survivors(seen, 10.0)
     assert (out / "sweep.csv").is_file()
 
 

@@ -19,7 +19,7 @@ import pytest
 
 from dualarm_hil.host.campaign.bench import descendants
 from dualarm_hil.host.campaign.spec import load_campaign
-from tests.processes import alive
+from tests.processes import survivors
 
 CAMPAIGN = """
 description = "e2e"
@@ -145,10 +145,7 @@ def test_campaign_through_a_scheduler_survives_a_killed_worker(
     rows = _assert_every_point_once(spec, out)
     retried = [r for r in rows if Path(r["run_dir"]) == killed_out]
     assert len(retried) == 1  # the killed task ran again elsewhere and counts once
-    deadline = time.monotonic() + 15
-    while any(alive(pid) for pid in running) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not [pid for pid in running if alive(pid)], "the killed worker's bench lives on"
+    assert not survivors(running, 15.0), "the killed worker's bench lives on"
     assert "controller" in stdout and "adaptive" in stdout and "pid" in stdout
 
 
@@ -187,10 +184,7 @@ def test_local_cluster_campaign_resumes_after_ctrl_c_with_only_the_missing_point
     assert "interrupted" in stderr
     before = _rows(out)
     assert 2 <= len(before) < 6
-    deadline = time.monotonic() + 15
-    while any(alive(pid) for pid in seen) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not [pid for pid in seen if alive(pid)], "workers or benches outlived the campaign"
+    assert not survivors(seen, 15.0), "workers or benches outlived the campaign"
 
     done = subprocess.run(_command(spec, out, "--workers", "2", "--resume"),
                           capture_output=True, text=True, timeout=300)
