@@ -109,6 +109,25 @@ def bus_config(spec: BusSpec, period_s: float) -> BusConfig:
                      data_bitrate=spec.data_bitrate, period_s=period_s)
 
 
+#: CAN FD data-phase bit rates tried by :func:`data_bitrate_for` (bit/s).
+DATA_BITRATES = (5_000_000, 8_000_000, 10_000_000, 12_000_000, 15_000_000)
+
+
+def data_bitrate_for(period_s: float, nominal_bitrate: int = 1_000_000) -> int:
+    """The lowest of :data:`DATA_BITRATES` whose schedule fits ``period_s`` (1 ms: the
+    default 5 Mbit/s; 0.5 ms: 12 Mbit/s); ConfigError when none does."""
+    for data_bitrate in DATA_BITRATES:
+        spec = BusSpec(interface="uvcan", channel="schedule", nominal_bitrate=nominal_bitrate,
+                       data_bitrate=data_bitrate)
+        try:
+            link_timing(spec, period_s)
+        except ConfigError:
+            continue
+        return data_bitrate
+    raise ConfigError(f"bus: no CAN FD data rate up to {DATA_BITRATES[-1] / 1e6:g} Mbit/s "
+                      f"fits a {period_s * 1e3:g} ms period")
+
+
 def link_timing(spec: BusSpec, period_s: float) -> LinkTiming:
     """Timing of the exchange on ``spec``'s bus; an infeasible schedule is refused."""
     try:

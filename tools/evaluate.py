@@ -29,6 +29,7 @@ import math
 import os
 import sys
 import time
+import uuid
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -168,7 +169,8 @@ def run_one(entry: Entry, case: Case, out_dir: Path, resume: bool = False) -> Re
     else:
         reused = False
         run = run_scenario("paper-joint-4kg", out=run_dir, faults=case.faults,
-                           controller=entry.controller, gains=entry.gains, **case.options())
+                           controller=entry.controller, gains=entry.gains, bus=_bus(case),
+                           **case.options())
         wall_s = time.perf_counter() - started
         stamp.write_text(json.dumps({"fingerprint": fingerprint, "exit_code": run.exit_code,
                                      "wall_s": wall_s}))
@@ -189,6 +191,15 @@ def run_one(entry: Entry, case: Case, out_dir: Path, resume: bool = False) -> Re
             run.summary.get("safe_state"), dict) else run.summary.get("safe_state"),
         run_dir=str(run_dir), wall_s=wall_s, reused=reused,
     )
+
+
+def _bus(case: Case) -> str:
+    """A channel of its own, at the lowest CAN FD data rate whose schedule fits the period
+    (the default 5 Mbit/s at 1 and 2 ms, 12 Mbit/s at 0.5 ms)."""
+    from dualarm_hil.host.linktiming import data_bitrate_for
+
+    return (f"uvcan:ev{uuid.uuid4().hex[:10]},fd=1,bitrate=1000000,"
+            f"dbitrate={data_bitrate_for(case.period_s)}")
 
 
 def _slug(text: str) -> str:

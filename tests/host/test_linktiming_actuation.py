@@ -94,3 +94,18 @@ def test_brakes_hold_like_a_spring_damper_and_slip_at_their_limit() -> None:
                          ids=["at-next-sync", "after-next-sync", "never"])
 def test_late_means_after_the_next_sync(arrival_s: float, late: bool) -> None:
     assert is_late(arrival_s, 0.0, 1e-3) is late
+
+
+@pytest.mark.parametrize(("period_s", "data_bitrate"), [(0.002, 5_000_000), (0.001, 5_000_000),
+                                                        (0.0005, 12_000_000)],
+                         ids=["2ms", "1ms", "0.5ms"])
+def test_the_lowest_data_rate_whose_schedule_fits(period_s: float, data_bitrate: int) -> None:
+    from dualarm_hil.host.linktiming import DATA_BITRATES, data_bitrate_for
+
+    assert data_bitrate_for(period_s) == data_bitrate
+    lower = [rate for rate in DATA_BITRATES if rate < data_bitrate]
+    for rate in lower:  # every lower rate is refused at this period
+        with pytest.raises(ConfigError):
+            link_timing(BusSpec(interface="uvcan", channel="x", data_bitrate=rate), period_s)
+    with pytest.raises(ConfigError, match="no CAN FD data rate"):
+        data_bitrate_for(0.0002)
