@@ -129,6 +129,12 @@ class BusLog:
         if len(pending) >= self._flush_every:
             self.flush()
 
+    def flush_if_due(self, headroom_records: int) -> None:
+        """:meth:`flush` now if the chunk would fill within ``headroom_records`` records
+        (same file: the records are written in order either way)."""
+        if len(self._pending) + headroom_records >= self._flush_every:
+            self.flush()
+
     def flush(self) -> None:
         """Format the buffered records, write them to disk and hand them to the sinks."""
         records, self._pending = self._pending, []

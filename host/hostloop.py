@@ -75,6 +75,10 @@ RUNNING_STATES = (TargetState.ARMED, TargetState.RUNNING)
 #: with the cause "host overrun" (the target is not blamed, the arm is not left unattended);
 #: a watchdog opened wider than this (``watchdog_periods``) widens it too.
 HOST_OVERRUN_LIMIT_PERIODS = 100
+#: A log chunk that would fill within this many periods is written while the host waits.
+WAIT_FLUSH_HEADROOM_ROWS = 4
+#: Frames the bus log gets per period (4 down, 2 up).
+FRAMES_PER_PERIOD = 6
 
 
 class TargetNotResponding(RuntimeError):
@@ -233,6 +237,7 @@ class Host:
         self._last_counts: NDArray[np.int64] | None = None
         self._paused = False
         self._reentry: _Reentry | None = None
+        self._next_sample: tuple[float, Reference] | None = None  # see use_wait
         self._rearm_tick: int | None = None
         self._missing_in_streak = False
         self._idle_state: TargetState | None = None
@@ -382,6 +387,18 @@ class Host:
     def awaiting_replies(self) -> bool:
         """A delivered SYNC still awaits its COMMAND and STATUS."""
         return bool(self._awaiting)
+
+    def use_wait(self) -> None:
+        """Work that does not depend on the target's replies, done while they are awaited in
+        lock-step (the target computes meanwhile): M and h at t_k, the trajectory at
+        t_{k+1}, and log chunks that are about to fill. It changes no result and no byte."""
+        self.plant.prepare_step()
+        next_t_s = (self.tick + 1) * self.period_s
+        self._next_sample = (next_t_s, self.trajectory.sample(next_t_s))
+        if self.telemetry is not None:
+            self.telemetry.flush_if_due(WAIT_FLUSH_HEADROOM_ROWS)
+        if self.bus_log is not None:
+            self.bus_log.flush_if_due(WAIT_FLUSH_HEADROOM_ROWS * FRAMES_PER_PERIOD)
 
     def _collect_replies(self, tick: int) -> TickRecord:
         """The target's frames of this period (as the clock takes them); COMMAND(k)'s record."""
@@ -604,7 +621,8 @@ class Host:
 
     def _reference(self, t_s: float) -> Reference:
         """The trajectory's reference, blended from the brake position after a recovery."""
-        ref = self.trajectory.sample(t_s)
+        ready, self._next_sample = self._next_sample, None
+        ref = ready[1] if ready is not None and ready[0] == t_s else self.trajectory.sample(t_s)
         if self._reentry is None:
             return ref
         if self.watchdog.tripped:

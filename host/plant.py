@@ -363,6 +363,7 @@ class DualArmPlant:
         self._state: JointState | None = None
         #: External disturbances (host.disturbance), added to the drives' torque.
         self.disturbances: list[Disturbance] = []
+        self._dynamics_now: tuple[Matrix, Vector] | None = None  # M, h at the state: prepare_step
         self._reset_world(np.array(neutral_pose_rad()), np.zeros(N_JOINTS))
 
     # ------------------------------------------------------------------ world
@@ -449,7 +450,7 @@ class DualArmPlant:
         if self.disturbances:
             torque = torque + total_torque_nm(self.disturbances, self._time_s, self._q)
         h = self.config.substep_s
-        mass, bias = self._dynamics(self._q_list, self._qd_list)
+        mass, bias = self._dynamics_at_start()
         qdd = np.linalg.solve(mass + self._rotor_matrix_kgm2, torque - bias)
         self._pybullet_step(h, torque - self._reflected_kgm2 * qdd)
         q, qd = self._read_joints()
@@ -470,9 +471,20 @@ class DualArmPlant:
                     torque = torque + total_torque_nm(self.disturbances, self._time_s, self._q)
                 self._heun_step(h, torque, stop_s)
 
+    def prepare_step(self) -> None:
+        """Evaluate M and h at the present state ahead of the next step, which then starts
+        from them (the host calls this while it waits for the target's reply: M and h at
+        t_k do not depend on the command). The results are bit-identical either way."""
+        if self._dynamics_now is None:
+            self._dynamics_now = self._dynamics(self._q_list, self._qd_list)
+
+    def _dynamics_at_start(self) -> tuple[Matrix, Vector]:
+        ready = self._dynamics_now
+        return ready if ready is not None else self._dynamics(self._q_list, self._qd_list)
+
     def _heun_step(self, h: float, torque: Vector, stop_s: float) -> None:
         q0, v0 = self._q, self._qd
-        mass0, bias0 = self._dynamics(self._q_list, self._qd_list)
+        mass0, bias0 = self._dynamics_at_start()
         a0 = self._acceleration(mass0, bias0, torque, v0)
         v_pred = v0 + h * a0
         mass1, bias1 = self._dynamics((q0 + h * v0).tolist(), v_pred.tolist())
@@ -524,6 +536,7 @@ class DualArmPlant:
         self._q, self._qd, self._qdd, self._time_s = q, qd, qdd, time_s
         self._q_list, self._qd_list = q.tolist(), qd.tolist()
         self._state = None
+        self._dynamics_now = None
 
     # --------------------------------------------------------------- payload
     @property

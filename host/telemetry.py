@@ -104,6 +104,14 @@ class TelemetryWriter:
         """Format every buffered row and write it to disk."""
         self._write_rows(self._buffered)
 
+    def flush_if_due(self, headroom_rows: int) -> None:
+        """Write the rows beyond the held-back ones now if the chunk would fill within
+        ``headroom_rows`` rows (lets a caller format them while it waits anyway); the file
+        is the same as when the chunk is written at the row that fills it."""
+        beyond = self._buffered - self._hold_back
+        if beyond > 0 and self._buffered + headroom_rows >= len(self._ints):
+            self._write_rows(beyond)
+
     def _write_rows(self, count: int) -> None:
         """Write the oldest ``count`` buffered rows; keep the rest (the held-back rows)."""
         if count and not self._file.closed:

@@ -147,3 +147,27 @@ def test_bus_log_read_back_after_an_exception(tmp_path: Path) -> None:
     finally:
         log.close()
     assert len(list(can.LogReader(path))) == 20
+
+
+@pytest.mark.parametrize("headroom", [0, 2, 6], ids=["never-early", "2-rows", "6-rows"])
+def test_early_flushes_while_waiting_change_no_byte(tmp_path: Path, headroom: int) -> None:
+    """``flush_if_due`` (the host calls it while it awaits the target) writes the rows
+    beyond the held-back ones early; rows are still amended and the file is the same."""
+    rows = _rows()
+    path = tmp_path / "t.csv"
+    with TelemetryWriter(path, flush_every=5, hold_back_rows=3) as writer:
+        for row in rows:
+            writer.write(*row)
+            writer.flush_if_due(headroom)
+            writer.amend(row[0] - 2, 1e-3, 1, 0)  # a late command two ticks back
+    amended = [(tick, t_s, per_joint, [1e-3, 1, 0, *scalars[3:]] if tick < ROWS - 2 else scalars)
+               for tick, t_s, per_joint, scalars in rows]
+    assert path.read_bytes().split(b"\r\n", 1)[1] == _csv_reference(amended)
+    frames = _frames()
+    log = BusLog(tmp_path / "bus.log", "vcan0", flush_every=4)
+    for i, msg in enumerate(frames):
+        log.write(msg, 1.0 + i * 1e-3)
+        log.flush_if_due(headroom)
+    log.close()
+    assert (tmp_path / "bus.log").read_text() == "".join(
+        candump_line(m, 1.0 + i * 1e-3, "vcan0") + "\n" for i, m in enumerate(frames))

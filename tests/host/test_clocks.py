@@ -29,6 +29,7 @@ class FakeExchange:
     modelled: list[int] = field(default_factory=list)
     measured: list[tuple[int, float]] = field(default_factory=list)
     warmed: int = 0
+    waits_used: int = 0
 
     def deliver_until(self, limit_s: float) -> None:
         self.delivered_until.append(limit_s)
@@ -40,6 +41,9 @@ class FakeExchange:
 
     def awaiting_replies(self) -> bool:
         return self.awaiting > 0
+
+    def use_wait(self) -> None:
+        self.waits_used += 1
 
     def waiting_pointless(self) -> bool:
         return self.pointless
@@ -69,6 +73,7 @@ def test_virtual_clock_waits_until_every_awaited_reply_is_in() -> None:
     VirtualClock(timing()).collect_replies(exchange, 0, TickRecord())
     assert exchange.modelled == [0x20, 0x21]  # the third frame waits for the next period
     assert len(exchange.bus.rx) == 1
+    assert exchange.waits_used == 1  # the host's reply-independent work, once per period
 
 
 def test_virtual_clock_gives_up_after_its_reply_timeout() -> None:
