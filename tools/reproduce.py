@@ -7,7 +7,7 @@ claim in one line, our numbers, and a verdict (reproduced / differs, and how).
 
 | profile | what it is for                                   | typical wall time, 2 cores |
 |---------|--------------------------------------------------|----------------------------|
-| full    | the paper's durations, 30 ISO cycles, 12 peg trials | see docs/reproduce/REPORT.md |
+| full    | the paper's durations, 30 ISO cycles, 48 peg trials | see docs/reproduce/REPORT.md |
 | quick   | shorter runs, 8 cycles, 6 peg trials              | (same)                     |
 | smoke   | fractions of a second: checks the report's plumbing; numbers meaningless | |
 
@@ -58,10 +58,20 @@ class Profile:
     peg_s: float
     #: Simulated time of the repeatability run (None: the cycles' own duration).
     repeatability_s: float | None = None
+    #: Peg trials per (clearance, lateral error) cell, each with its own seed (the error's
+    #: direction is drawn from the run's seed).
+    peg_trials: int = 1
+
+    def peg_keys(self, clearance_mm: float, error_mm: float) -> list[tuple[str, int]]:
+        """(run key, seed) of each trial of one cell (seed 0 keeps the plain key)."""
+        base = f"peg-c{clearance_mm:g}-e{error_mm:g}"
+        return [(base if seed == 0 else f"{base}-s{seed}", seed)
+                for seed in range(self.peg_trials)]
 
 
 PROFILES = {
-    "full": Profile("full", 5.0, 8.0, 4.0, 30, (0.5, 1.0), (0.0, 1.0, 2.0, 3.0, 5.0, 8.0), 2.9),
+    "full": Profile("full", 5.0, 8.0, 4.0, 30, (0.5, 1.0), (0.0, 1.0, 2.0, 3.0, 5.0, 8.0), 2.9,
+                    peg_trials=4),
     "quick": Profile("quick", 2.5, 6.5, 2.5, 8, (0.5, 1.0), (0.0, 3.0, 8.0), 2.9),
     "smoke": Profile("smoke", 0.3, 0.3, 0.3, 2, (0.5,), (0.0,), 0.3, 0.3),
 }
@@ -107,11 +117,12 @@ def jobs_for(profile: Profile, out: Path) -> list[Job]:
     ]
     for clearance in p.peg_clearances_mm:
         for error in p.peg_errors_mm:
-            key = f"peg-c{clearance:g}-e{error:g}"
-            jobs.append(Job(key, _toml(out, key, {
-                "trajectory": "peg-in-hole", "payload_kg": [4.0, 0.0], "uncertainty": 0.06,
-                "duration_s": p.peg_s, "task": {"clearance_mm": clearance, "chamfer_mm": 1.0,
-                                                "lateral_error_mm": error}})))
+            for key, seed in p.peg_keys(clearance, error):
+                jobs.append(Job(key, _toml(out, key, {
+                    "trajectory": "peg-in-hole", "payload_kg": [4.0, 0.0], "uncertainty": 0.06,
+                    "duration_s": p.peg_s, "seed": seed,
+                    "task": {"clearance_mm": clearance, "chamfer_mm": 1.0,
+                             "lateral_error_mm": error}})))
     return jobs
 
 
@@ -341,17 +352,18 @@ def section_peg(report: Report, profile: Profile) -> Section:
     rows = []
     for clearance in profile.peg_clearances_mm:
         for error in profile.peg_errors_mm:
-            summary = report.summary(f"peg-c{clearance:g}-e{error:g}")
-            if summary and "peg" in summary:
-                rows.append(summary["peg"])
+            for key, seed in profile.peg_keys(clearance, error):
+                summary = report.summary(key)
+                if summary and "peg" in summary:
+                    rows.append({**summary["peg"], "seed": seed})
     figures: list[str] = []
-    numbers = ["| clearance (mm) | lateral error (mm) | inserted | insertion time (s) | "
+    numbers = ["| clearance (mm) | lateral error (mm) | seed | inserted | insertion time (s) | "
                "max contact force (N) | stalled under force | final depth (mm) |",
-               "|---|---|---|---|---|---|---|"]
+               "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         time_s = "—" if r["insertion_time_s"] is None else f"{r['insertion_time_s']:.2f}"
         depth = "—" if r["final_depth_mm"] is None else f"{r['final_depth_mm']:.1f}"
-        numbers.append(f"| {r['clearance_mm']:g} | {r['lateral_error_mm']:g} | "
+        numbers.append(f"| {r['clearance_mm']:g} | {r['lateral_error_mm']:g} | {r['seed']} | "
                        f"{'yes' if r['success'] else 'no'} | {time_s} | "
                        f"{r['max_contact_force_n']:.0f} | {'yes' if r['jammed'] else 'no'} | "
                        f"{depth} |")
@@ -367,7 +379,8 @@ def section_peg(report: Report, profile: Profile) -> Section:
                         f"damping {contact['damping_n_s_m']:.0e} N·s/m (ERP "
                         f"{contact['erp_at_0.25ms']:.2f} at a 0.25 ms step, "
                         f"{contact.get('erp_at_1ms', float('nan')):.2f} at 1 ms); chamfer 1 mm; "
-                        "one trial per cell (the direction of the error drawn from seed 0)"]
+                        f"{profile.peg_trials} trial(s) per cell, the direction of the lateral "
+                        "error drawn from each trial's seed"]
         done = sum(r["success"] for r in rows)
         verdict = (f"{REPRODUCED} (the task runs; the paper gives no rate): {done} of "
                    f"{len(rows)} trials inserted; see the table for where it stops working")
@@ -376,30 +389,32 @@ def section_peg(report: Report, profile: Profile) -> Section:
 
 
 def plot_peg_success(rows: Sequence[dict[str, Any]], path: Path) -> Path:
-    """Success (1/0) against lateral error, one line per clearance."""
+    """Success rate (over a cell's trials) and mean max contact force against the lateral
+    error, one line per clearance."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (ok_ax, force_ax) = plt.subplots(1, 2, figsize=(10, 3.8))
+    trials = max(sum(1 for r in rows if (r["clearance_mm"], r["lateral_error_mm"]) == key)
+                 for key in {(r["clearance_mm"], r["lateral_error_mm"]) for r in rows})
     for index, clearance in enumerate(sorted({r["clearance_mm"] for r in rows})):
-        mine = sorted((r for r in rows if r["clearance_mm"] == clearance),
-                      key=lambda r: r["lateral_error_mm"])
-        errors = [r["lateral_error_mm"] for r in mine]
-        ok_ax.plot(errors, [float(r["success"]) for r in mine], f"C{index}o-",
-                   label=f"clearance {clearance:g} mm")
-        force_ax.plot(errors, [r["max_contact_force_n"] for r in mine], f"C{index}o-",
-                      label=f"clearance {clearance:g} mm")
-    ok_ax.set_ylim(-0.1, 1.1)
-    ok_ax.set_yticks([0, 1], ["failed", "inserted"])
-    ok_ax.set_ylabel("trial outcome (success rate)")
-    force_ax.set_ylabel("max contact force (N)")
+        mine = [r for r in rows if r["clearance_mm"] == clearance]
+        errors = sorted({r["lateral_error_mm"] for r in mine})
+        cells = [[r for r in mine if r["lateral_error_mm"] == e] for e in errors]
+        ok_ax.plot(errors, [np.mean([float(r["success"]) for r in c]) for c in cells],
+                   f"C{index}o-", label=f"clearance {clearance:g} mm")
+        force_ax.plot(errors, [np.mean([r["max_contact_force_n"] for r in c]) for c in cells],
+                      f"C{index}o-", label=f"clearance {clearance:g} mm")
+    ok_ax.set_ylim(-0.05, 1.05)
+    ok_ax.set_ylabel(f"success rate ({trials} trial(s) per point)")
+    force_ax.set_ylabel("max contact force (N), mean of the trials")
     for ax in (ok_ax, force_ax):
         ax.set_xlabel("lateral error of the hole (mm)")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("Peg-in-hole: outcome against the hole's lateral error (chamfer 1 mm)",
+    fig.suptitle("Peg-in-hole: success rate against the hole's lateral error (chamfer 1 mm)",
                  fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=90)

@@ -25,6 +25,25 @@ def test_every_profile_runs_every_experiment(tmp_path: Path) -> None:
     assert len(jobs_for(PROFILES["full"], tmp_path)) > len(jobs_for(PROFILES["quick"], tmp_path))
 
 
+def test_peg_trials_of_a_cell_differ_by_seed_and_the_curve_is_a_rate(tmp_path: Path) -> None:
+    import tomllib
+
+    from dualarm_hil.tools.reproduce import plot_peg_success
+
+    full = PROFILES["full"]
+    keys = full.peg_keys(0.5, 2.0)
+    assert [seed for _, seed in keys] == list(range(full.peg_trials)) and full.peg_trials > 1
+    assert keys[0][0] == "peg-c0.5-e2"  # the first trial keeps the plain key (its figures)
+    jobs = {job.key: job for job in jobs_for(full, tmp_path)}
+    seeds = {tomllib.loads(Path(jobs[key].scenario).read_text())["seed"] for key, _ in keys}
+    assert seeds == set(range(full.peg_trials))
+    rows = [{"clearance_mm": 0.5, "lateral_error_mm": e, "success": ok,
+             "max_contact_force_n": 100.0} for e, ok in ((0, True), (0, False), (3, False),
+                                                          (3, False))]
+    path = plot_peg_success(rows, tmp_path / "peg.png")
+    assert path.stat().st_size > 10_000
+
+
 def test_smoke_reproduce_writes_every_section(tmp_path: Path) -> None:
     # The smoke profile: fractions of a second per run, the report's plumbing end to end.
     out = tmp_path / "repro"
