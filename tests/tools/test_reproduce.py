@@ -44,20 +44,24 @@ def test_peg_trials_of_a_cell_differ_by_seed_and_the_curve_is_a_rate(tmp_path: P
     assert path.stat().st_size > 10_000
 
 
-def test_smoke_reproduce_writes_every_section(tmp_path: Path) -> None:
-    # The smoke profile: fractions of a second per run, the report's plumbing end to end.
+def test_quick_reproduce_fills_every_section_from_measured_runs(tmp_path: Path) -> None:
+    """``reproduce --quick`` (about 80 s on two idle cores): every run completes and every
+    section has its figure, the paper's claim, numbers and a verdict from the runs."""
     out = tmp_path / "repro"
-    done = subprocess.run([sys.executable, "-m", "dualarm_hil", "reproduce", "--profile", "smoke",
-                           "--out", str(out)], capture_output=True, text=True, timeout=900)
+    done = subprocess.run([sys.executable, "-m", "dualarm_hil", "reproduce", "--quick",
+                           "--out", str(out)], capture_output=True, text=True, timeout=1800)
+    assert done.returncode == 0, done.stderr[-2000:]
     report = (out / "REPORT.md").read_text()
-    assert done.returncode in (0, 1), done.stderr
+    lines = report.splitlines()
     for section in SECTIONS:
-        heading = next((line for line in report.splitlines()
-                        if line.startswith("## ") and section in line), None)
+        heading = next((line for line in lines if line.startswith("## ") and section in line),
+                       None)
         assert heading is not None, f"no section for {section}"
-    assert report.count("**Verdict:**") == len(SECTIONS)
-    assert report.count("**Paper:**") == len(SECTIONS)
-    # the joint-space sections are filled from the runs: numbers and figures
+    verdicts = [line for line in lines if line.startswith("**Verdict:**")]
+    assert len(verdicts) == len(SECTIONS) and report.count("**Paper:**") == len(SECTIONS)
+    assert not [v for v in verdicts if "not run" in v], verdicts
+    figures = [line.split("(", 1)[1].rstrip(")") for line in lines if line.startswith("![")]
+    assert len(figures) >= len(SECTIONS)
+    assert all((out / figure).is_file() for figure in figures), figures
     assert "RMS position error per joint (mrad)" in report
-    for figure in ("C-4kg-tracking.png", "adaptive-vs-pid.png", "B-path-cartesian.png"):
-        assert (out / "figures" / figure).is_file()
+    assert "RP = " in report and "trials inserted" in report
