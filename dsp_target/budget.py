@@ -42,6 +42,15 @@ and mask for a field under 32 bits); a sent frame is its encoded signals, CRC, h
 payload words and the transmit request. Every loop iteration costs an int_alu (index)
 and a branch; one interrupt (SYNC) per tick drains the receive FIFO.
 
+SecOC (``--auth``) is a composite too: one AES-128 block by 32-bit T-tables is 9 rounds of 4
+columns × (4 byte extracts, 4 table loads, 4 xors, a round-key load) plus the S-box last
+round, the initial AddRoundKey and the round loop = 578 cycles (:func:`aes128_block_ops`);
+a frame's CMAC is one block per 16 authenticated bytes (its DBC layout) plus the subkey xor
+(:func:`cmac_ops`); checking a MAC adds the 8-byte compare and the freshness check, signing
+the 2 stores. The frames before SYNC are checked in their own receive interrupts (entry and
+exit charged) and STATUS is signed after COMMAND is queued: :data:`OFF_REPLY_PATH_PARTS`,
+charged in the tick's total but not between SYNC and the reply.
+
 How the counts are tied to the code
 -----------------------------------
 :class:`dsp_target.budget_reference.ScalarReference` (the counting reference, a module
