@@ -47,9 +47,11 @@ columns × (4 byte extracts, 4 table loads, 4 xors, a round-key load) plus the S
 round, the initial AddRoundKey and the round loop = 578 cycles (:func:`aes128_block_ops`);
 a frame's CMAC is one block per 16 authenticated bytes (its DBC layout) plus the subkey xor
 (:func:`cmac_ops`); checking a MAC adds the 8-byte compare and the freshness check, signing
-the 2 stores. The frames before SYNC are checked in their own receive interrupts (entry and
-exit charged) and STATUS is signed after COMMAND is queued: :data:`OFF_REPLY_PATH_PARTS`,
-charged in the tick's total but not between SYNC and the reply.
+the 2 stores. With SecOC every frame but the tick's SYNC is handled whole (I/O, CRC, MAC,
+decode) in a receive interrupt of its own as it arrives (entry and exit charged), and
+STATUS is signed after COMMAND is queued: :data:`OFF_REPLY_PATH_PARTS`, charged in the
+tick's total but not between SYNC and the reply. Without SecOC the SYNC interrupt drains
+every frame, as above.
 
 How the counts are tied to the code
 -----------------------------------
@@ -517,13 +519,28 @@ def rx_frame_ops(
     drive_mode: str = "current", auth: bool = False,
 ) -> dict[str, OpCount]:
     """One received frame up to ``stage`` (:data:`RX_STAGES`; ``name`` None = unknown ID),
-    in parts ``frame_io``, ``crc``, ``decode`` and, with ``auth``, the MAC check
-    (:func:`mac_verify_ops`: part ``auth`` for SYNC, ``auth_rx`` for the frames before it).
+    in parts ``frame_io``, ``crc``, ``decode`` (and ``auth``, the MAC check, with SecOC).
 
     frame_io: the FIFO loop, header (ID, DLC/flags: 2 io words), dispatch on the ID,
     length check, payload words copied from the controller to RAM. crc: table CRC over
     data ID and payload, compare with byte 0. decode: tick/alive check, then each used
-    signal loaded, range-checked and stored."""
+    signal loaded, range-checked and stored.
+
+    With ``auth`` every frame but the SYNC that starts the tick is handled in a receive
+    interrupt of its own as it arrives (a MAC check per frame would not fit the SYNC
+    drain): its whole cost is one part, ``rx_interrupt``, with the interrupt's entry and
+    exit, off the SYNC→COMMAND path (:data:`OFF_REPLY_PATH_PARTS`)."""
+    parts = _rx_parts(name, length_bytes, stage, n, drive_mode, auth)
+    if auth and not (name == "SYNC" and stage == "accepted"):
+        total = OpCount(interrupt_entry=1, interrupt_exit=1)
+        for ops in parts.values():
+            total = total + ops
+        return {"rx_interrupt": total}
+    return parts
+
+
+def _rx_parts(name: str | None, length_bytes: int, stage: str, n: int, drive_mode: str,
+              auth: bool) -> dict[str, OpCount]:
     _check_choice("stage", stage, RX_STAGES)
     frame_io = LOOP + OpCount(io_word=2, load=1, int_alu=1, branch=1)
     if stage == "unknown" or name is None:
@@ -536,7 +553,7 @@ def rx_frame_ops(
     crc = _crc_ops(length_bytes) + OpCount(load=1, int_alu=1, branch=1)
     parts = {"frame_io": frame_io, "crc": crc}
     if auth and stage in _MAC_CHECKED_STAGES:
-        parts[_rx_auth_part(name)] = mac_verify_ops(name)
+        parts["auth"] = mac_verify_ops(name)
     if stage in ("crc", "auth"):
         return parts
     decode = OpCount(load=1, int_alu=2, branch=1)
@@ -570,10 +587,11 @@ def tx_frame_ops(name: str, n: int = N_JOINTS, drive_mode: str = "current",
 
 
 # =========================================================================== SecOC
-#: Parts of an authenticated tick that are not on the way from SYNC to COMMAND: the MACs
-#: of SENSOR and REFERENCE are checked in their own receive interrupts as they arrive
-#: (the DSP idles then), STATUS is signed once COMMAND is queued.
-OFF_REPLY_PATH_PARTS = frozenset({"auth_rx", "auth_status"})
+#: Parts of an authenticated tick that are not on the way from SYNC to COMMAND: every frame
+#: but the tick's SYNC is handled in its own receive interrupt as it arrives (SENSOR and
+#: REFERENCE while the DSP idles before SYNC; a forged or repeated frame whenever it comes),
+#: and STATUS is signed once COMMAND is queued.
+OFF_REPLY_PATH_PARTS = frozenset({"rx_interrupt", "auth_status"})
 
 
 def aes128_block_ops() -> OpCount:
@@ -605,22 +623,14 @@ def _cmac_blocks(name: str) -> int:
 
 def mac_verify_ops(name: str) -> OpCount:
     """Check one received frame's truncated MAC (compare 2 words) and its freshness (newer
-    than the last verified: load, subtract, compare, store); frames before SYNC also pay
-    their own receive interrupt."""
-    ops = cmac_ops(_cmac_blocks(name)) + OpCount(load=3, int_alu=4, branch=2, store=1)
-    if _rx_auth_part(name) == "auth_rx":
-        ops = ops + OpCount(interrupt_entry=1, interrupt_exit=1)
-    return ops
+    than the last verified: load, subtract, compare, store)."""
+    return cmac_ops(_cmac_blocks(name)) + OpCount(load=3, int_alu=4, branch=2, store=1)
 
 
 def mac_sign_ops(name: str) -> OpCount:
     """Sign one sent frame: its CMAC and the 2 MAC words stored (the CRC is then taken over
     the signed payload, as without SecOC)."""
     return cmac_ops(_cmac_blocks(name)) + OpCount(store=2)
-
-
-def _rx_auth_part(name: str) -> str:
-    return "auth" if name == "SYNC" else "auth_rx"
 
 
 def database_message(name: str) -> Message:

@@ -52,9 +52,9 @@ REFERENCE frame of a tick (neither is then used for the tick). With a
 Cycles. :class:`dsp_target.budget.TickMeter` charges every frame handled since the last
 SYNC up to the stage it reached, the interrupt, the controller (when computed) and the
 replies; STATUS.DspCycles carries the cycles from the SYNC interrupt to COMMAND queued
-(the total without SecOC; with it, the MAC checks of the frames before SYNC run in their
-own receive interrupts and STATUS is signed after COMMAND is queued, so those are off
-that path: ``budget.OFF_REPLY_PATH_PARTS``). An overrun (total cycles · cycle_s >
+(the total without SecOC; with it, every frame but the tick's SYNC is handled in a receive
+interrupt of its own and STATUS is signed after COMMAND is queued, so those are off that
+path: ``budget.OFF_REPLY_PATH_PARTS``). An overrun (total cycles · cycle_s >
 max_share · period_s) is counted; with ``hold_compute`` the reply is held until the SYNC's
 arrival plus the modelled time to COMMAND, so an overrun makes it late by the excess.
 """

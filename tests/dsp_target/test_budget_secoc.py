@@ -40,30 +40,48 @@ def test_a_mac_costs_one_aes_block_per_16_authenticated_bytes(name: str) -> None
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_auth_adds_every_frames_mac_to_the_tick(kind: str) -> None:
+def test_auth_adds_every_frames_mac_and_the_receive_interrupts_to_the_tick(kind: str) -> None:
     plain = cycles_per_tick(kind, 8)
     secured = cycles_per_tick(kind, 8, auth=True)
     macs = sum(C80_COSTS.cycles(mac_verify_ops(name)) for name in rx_frame_names(8))
     macs += sum(C80_COSTS.cycles(mac_sign_ops(name)) for name in TX_FRAME_NAMES)
-    assert secured.cycles - plain.cycles == macs
+    interrupts = (len(rx_frame_names(8)) - 1) * (C80_COSTS.interrupt_entry
+                                                  + C80_COSTS.interrupt_exit)
+    assert secured.cycles - plain.cycles == macs + interrupts
     assert plain.reply_cycles == plain.cycles  # without SecOC the whole tick is on the path
 
 
+def _rx_cycles(name: str, auth: bool) -> int:
+    length = database_message(name).length
+    return sum(C80_COSTS.cycles(ops) for ops in rx_frame_ops(name, length, auth=auth).values())
+
+
 @pytest.mark.parametrize("kind", KINDS)
-def test_only_syncs_check_and_commands_signature_delay_the_reply(kind: str) -> None:
+def test_only_the_sync_its_mac_and_commands_signature_lie_before_the_reply(kind: str) -> None:
     plain = cycles_per_tick(kind, 8)
     secured = cycles_per_tick(kind, 8, auth=True)
+    before_sync = [name for name in rx_frame_names(8) if name != "SYNC"]
+    moved = sum(_rx_cycles(name, auth=False) for name in before_sync)  # now in their own IRQs
     on_path = C80_COSTS.cycles(mac_verify_ops("SYNC")) + C80_COSTS.cycles(mac_sign_ops("COMMAND"))
-    assert secured.reply_cycles - plain.cycles == on_path
+    assert secured.reply_cycles == plain.cycles - moved + on_path
     assert set(secured.ops) >= OFF_REPLY_PATH_PARTS | {"auth"}
 
 
-def test_a_frame_failing_its_mac_costs_the_check_but_no_decode() -> None:
-    length = database_message("SENSOR").length
-    failed = rx_frame_ops("SENSOR", length, "auth", auth=True)
-    assert "decode" not in failed and "auth_rx" in failed
-    assert "auth_rx" not in rx_frame_ops("SENSOR", length, "range", auth=True)  # before the MAC
-    assert "auth_rx" not in rx_frame_ops("SENSOR", length, "accepted")  # SecOC off
+@pytest.mark.parametrize("stage", ["auth", "crc", "accepted"])
+def test_with_auth_a_frame_other_than_the_ticks_sync_is_off_the_reply_path(stage: str) -> None:
+    """A forged SYNC (failing its MAC) or a SENSOR is handled in its own receive interrupt."""
+    for name in ("SYNC", "SENSOR"):
+        if name == "SYNC" and stage == "accepted":
+            continue
+        parts = rx_frame_ops(name, database_message(name).length, stage, auth=True)
+        assert set(parts) == {"rx_interrupt"}
+    failed = rx_frame_ops("SENSOR", database_message("SENSOR").length, "auth", auth=True)
+    plain_crc = rx_frame_ops("SENSOR", database_message("SENSOR").length, "crc")
+    assert C80_COSTS.cycles(failed["rx_interrupt"]) > sum(  # the MAC check, no decode
+        C80_COSTS.cycles(ops) for ops in plain_crc.values()) + C80_COSTS.cycles(
+        aes128_block_ops())
+    sync = rx_frame_ops("SYNC", database_message("SYNC").length, "accepted", auth=True)
+    assert "auth" in sync and "decode" in sync  # the tick's SYNC stays in the SYNC interrupt
 
 
 @pytest.mark.parametrize("auth", [False, True], ids=["plain", "auth"])
