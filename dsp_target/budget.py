@@ -224,8 +224,7 @@ class CycleCount:
     def reply_cycles(self) -> int:
         """Cycles from the SYNC interrupt to COMMAND queued (all but
         :data:`OFF_REPLY_PATH_PARTS`; the total without SecOC)."""
-        return self._cycles - sum(self.costs.cycles(ops) for part, ops in self.ops.items()
-                                  if part in OFF_REPLY_PATH_PARTS)
+        return self._cycles - off_path_cycles(self.ops, self.costs)
 
     def total_ops(self) -> OpCount:
         """All operations of the tick, summed over the parts."""
@@ -594,6 +593,11 @@ def tx_frame_ops(name: str, n: int = N_JOINTS, drive_mode: str = "current",
 OFF_REPLY_PATH_PARTS = frozenset({"rx_interrupt", "auth_status"})
 
 
+def off_path_cycles(parts: Mapping[str, OpCount], costs: CostTable = C80_COSTS) -> int:
+    """Cycles of the parts in :data:`OFF_REPLY_PATH_PARTS` (0 without SecOC)."""
+    return sum(costs.cycles(ops) for part, ops in parts.items() if part in OFF_REPLY_PATH_PARTS)
+
+
 def aes128_block_ops() -> OpCount:
     """One AES-128 block encryption by 32-bit T-tables (key schedule and tables made at ARM).
 
@@ -764,16 +768,12 @@ class TickMeter:
             _add_parts(tx, tx_frame_ops(name, self.n, drive_mode, self.auth))
         self._tx = tx
         self._fixed_cycles = self._interrupt_cycles + self._cycles(tx)
-        self._fixed_off_path = self._off_path(tx)
-
-    def _off_path(self, parts: Mapping[str, OpCount]) -> int:
-        return sum(self.costs.cycles(ops) for part, ops in parts.items()
-                   if part in OFF_REPLY_PATH_PARTS)
+        self._fixed_off_path = off_path_cycles(tx, self.costs)
 
     def _rx(self, key: RxKey) -> int:
         ops = self._rx_ops[key] = rx_frame_ops(key[0], key[1], key[2], self.n, self.drive_mode,
                                                self.auth)
-        self._rx_off_path[key] = self._off_path(ops)
+        self._rx_off_path[key] = off_path_cycles(ops, self.costs)
         cycles = self._rx_cycles[key] = self._cycles(ops)
         return cycles
 
