@@ -87,8 +87,7 @@ def run_parts(parts: tuple[str, ...], workdir: Path, quick: bool) -> dict[str, A
                 runs, duration = (2, 1.0) if quick else (lockstep.RUNS, lockstep.DURATION_S)
                 results["lockstep"] = lockstep.run(workdir / "lockstep", floor_us, runs, duration)
             elif part == "wallclock":
-                rates = ((1000, 2.0, 5_000_000), (2000, 1.0, 12_000_000)) if quick \
-                    else wallclock.RATES
+                rates = wallclock.QUICK_RATES if quick else wallclock.RATES
                 results["wallclock"] = wallclock.run(workdir / "wallclock", rates)
             elif part == "budget":
                 results["budget"] = budget()

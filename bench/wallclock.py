@@ -38,10 +38,13 @@ from bench.report import (
     telemetry_columns,
 )
 from bench.runner import launch
+from dualarm_hil.host.linktiming import data_bitrate_for
 from dualarm_hil.protocol import codec
 
-#: (rate Hz, duration s, bus data bit rate) of the runs.
-RATES = ((1000, 60.0, 5_000_000), (2000, 30.0, 12_000_000))
+#: (rate Hz, duration s) of the runs, and of ``--quick``; each runs at the lowest CAN FD data
+#: rate whose schedule fits its period (host.linktiming.data_bitrate_for).
+RATES = ((1000, 60.0), (2000, 30.0))
+QUICK_RATES = ((1000, 2.0), (2000, 1.0))
 WATCHDOG_MAX_PERIODS = 10_000
 DEFAULT_WATCHDOG_DURATION_S = 2.0
 RUN_MARGIN_S = 120.0
@@ -102,10 +105,11 @@ def default_watchdog(workdir: Path) -> dict[str, Any]:
             "safe_state": summary["safe_state"], "exit_reason": summary["exit_reason"]}
 
 
-def run(workdir: Path, rates: tuple[tuple[int, float, int], ...] = RATES) -> dict[str, Any]:
+def run(workdir: Path, rates: tuple[tuple[int, float], ...] = RATES) -> dict[str, Any]:
     """The wall-clock part of the benchmark."""
     started = time.perf_counter()
-    runs = [one_run(workdir, rate, duration, bitrate) for rate, duration, bitrate in rates]
+    runs = [one_run(workdir, rate, duration, data_bitrate_for(1.0 / rate))
+            for rate, duration in rates]
     try:
         watchdog = default_watchdog(workdir)
     except BenchError as error:

@@ -202,10 +202,11 @@ def test_codec_floor_encodes_the_current_frames(monkeypatch: pytest.MonkeyPatch)
 
 def test_every_wall_clock_rate_of_the_bench_has_a_feasible_schedule() -> None:
     """The frames grew once (the MAC field) and the 2 kHz schedule stopped fitting."""
-    from bench.wallclock import RATES
-    from dualarm_hil.host.linktiming import link_timing
+    from bench.wallclock import QUICK_RATES, RATES
+    from dualarm_hil.host.linktiming import data_bitrate_for, link_timing
     from dualarm_hil.protocol.bus import BusSpec
 
-    for rate_hz, _, data_bitrate in RATES:
-        spec = BusSpec(interface="uvcan", channel="x", data_bitrate=data_bitrate)
+    for rate_hz, _ in (*RATES, *QUICK_RATES):
+        spec = BusSpec(interface="uvcan", channel="x",
+                       data_bitrate=data_bitrate_for(1.0 / rate_hz))
         assert link_timing(spec, 1.0 / rate_hz).load < 1.0
