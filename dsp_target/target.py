@@ -263,7 +263,9 @@ class _Held:
 
     tick: int | None = None
     frame: SensorFrame | ReferenceFrame | None = None
-    delta: tuple[int, ...] | None = None  # SENSOR only: last count difference
+    #: SENSOR only: the frame of the tick before ``frame``'s (its last count difference is
+    #: taken from the two only when a held value needs it)
+    previous: SensorFrame | None = None
 
 
 class Target:
@@ -285,14 +287,16 @@ class Target:
     ) -> None:
         self.bus = bus
         self.log = log or _log_to_stderr
-        self.config = config or TargetConfig()
         self.clock: TimeSource = clock or MonotonicClock()
+        self._last_sync_s: float | None = None
+        self._next_heartbeat_s = self.clock.now()
+        self.state = TargetState.DISARMED
+        self.config = config or TargetConfig()
         self.controller = controller
         self._make_controller = make_controller
         self._secoc = secoc
         self._last_accepted: dict[int, SensorFrame | ReferenceFrame] = {}
-        self.drive_mode = controller.output.drive_mode
-        self.state = TargetState.DISARMED
+        self._set_drive_mode(controller.output.drive_mode)
         self.stats = TargetStats()
         self.meter = TickMeter(
             controller.kind, self.config.structure, self.drive_mode, N_JOINTS,
@@ -302,9 +306,8 @@ class Target:
         self._guards = SequenceGuards(codec.COUNTER_WIDTH_BITS)
         self._pending: dict[int, SensorFrame | ReferenceFrame] = {}
         self._held = {frame_id: _Held() for frame_id in PERIOD_IDS}
-        self._last_sync_s: float | None = None
-        self._next_heartbeat_s = self.clock.now()
         self._heartbeat_alive = 0
+        self._status_counts: tuple[int, ...] | None = None  # STATUS's counters, until a reject
         self._zero = np.zeros(N_JOINTS, dtype=F32)
         self._names = {m.frame_id: m.name for m in load_database().messages}
         self._float_errors_silenced = False
@@ -312,8 +315,34 @@ class Target:
         self._prepared: dict[int, can.Message] = {}
 
     @property
+    def config(self) -> TargetConfig:
+        return self._config
+
+    @config.setter
+    def config(self, config: TargetConfig) -> None:
+        """The settings, and what the loop derives from them once (per tick it only reads)."""
+        self._config = config
+        self._sync_timeout_s = config.sync_timeout_s
+        self._max_tick_s = config.max_share * config.period_s
+        self._refresh_poll_due()
+
+    def _set_drive_mode(self, drive_mode: str) -> None:
+        """The drive of the controller, and COMMAND's mode and clip range for it."""
+        self.drive_mode = drive_mode
+        self._command_mode = MODE_OF_DRIVE[drive_mode]
+        low, high = codec.COMMAND_RANGE[self._command_mode]
+        self._command_low, self._command_high = F32(low), F32(high)
+        self._command_buffer = np.zeros(N_JOINTS, dtype=F32)
+
+    @property
     def rejects(self) -> RejectCounters:
         return self.stats.rejects
+
+    def _count(self, error: ProtocolError) -> None:
+        """Count a reject (the only way the target's counters change: STATUS's tuple of
+        them is built again only after one)."""
+        self.stats.rejects.count(error)
+        self._status_counts = None
 
     # ------------------------------------------------------------------ the loop
     def run(self, stop: Callable[[], bool], poll_s: float = 0.05) -> None:
@@ -331,12 +360,15 @@ class Target:
             self._after_reply = collect_when_due
             receive = self._receive_waking_early if self.config.wake_before_sync_s else (
                 self.bus.recv)
+            now = self.clock.now
             try:
                 while not stop():
-                    message = receive(self._recv_timeout_s(poll_s))
+                    now_s = now()
+                    if now_s >= self._poll_due_s:
+                        self.poll()
+                    message = receive(max(min(poll_s, self._poll_due_s - now_s), 0.0))
                     if message is not None:
                         self.handle(message)
-                    self.poll()
             finally:
                 self._float_errors_silenced = False
                 self._after_reply = None
@@ -364,21 +396,22 @@ class Target:
                 return message
         return None
 
-    def _recv_timeout_s(self, poll_s: float) -> float:
-        timeout = poll_s
-        now = self.clock.now()
-        if self.config.heartbeat_period_s > 0.0:
-            timeout = min(timeout, self._next_heartbeat_s - now)
+    def _refresh_poll_due(self) -> None:
+        """The earliest time :meth:`poll` can have something to do: the heartbeat or the
+        SYNC timeout of a running target (before it, the loop does not call it)."""
+        due_s = math.inf
+        if self._config.heartbeat_period_s > 0.0:
+            due_s = self._next_heartbeat_s
         if self.state == TargetState.RUNNING and self._last_sync_s is not None:
-            timeout = min(timeout, self._last_sync_s + self.config.sync_timeout_s - now)
-        return max(timeout, 0.0)
+            due_s = min(due_s, self._last_sync_s + self._sync_timeout_s)
+        self._poll_due_s = due_s
 
     def poll(self) -> None:
         """Apply the SYNC timeout and send the heartbeat when due."""
         now = self.clock.now()
         if (
             self.state == TargetState.RUNNING and self._last_sync_s is not None
-            and now - self._last_sync_s > self.config.sync_timeout_s
+            and now - self._last_sync_s > self._sync_timeout_s
         ):
             self._enter_safe()
         if self.config.heartbeat_period_s > 0.0 and now >= self._next_heartbeat_s:
@@ -386,6 +419,7 @@ class Target:
             self._heartbeat_alive = (self._heartbeat_alive + 1) & ALIVE_MASK
             self._next_heartbeat_s = max(self._next_heartbeat_s + self.config.heartbeat_period_s,
                                          now)
+        self._refresh_poll_due()
 
     def _enter_safe(self) -> None:
         self.state = TargetState.SAFE
@@ -417,7 +451,7 @@ class Target:
             self._on_sync(frame.tick)
 
     def _reject(self, error: ProtocolError, name: str | None, length: int) -> None:
-        self.rejects.count(error)
+        self._count(error)
         stage = STAGE_OF_KIND.get(error.kind, "unknown")
         self.meter.frame_in(name if stage != "unknown" else None, length, stage)
 
@@ -475,7 +509,7 @@ class Target:
         drive = DRIVE_OF_MODE[frame.drive_mode]
         if (kind, drive) != (self.controller.kind, self.drive_mode) and self._make_controller:
             self.controller = self._make_controller(kind, drive)
-            self.drive_mode = drive
+            self._set_drive_mode(drive)
             self.meter.configure(kind, self.config.structure, drive,
                                  law_options(self.controller.gains))
         elif frame.reset_adaptation:
@@ -490,7 +524,7 @@ class Target:
             self._guards.guard(frame_id).reset()
         self._pending.clear()
         for held in self._held.values():
-            held.tick, held.frame, held.delta = None, None, None
+            held.tick, held.frame, held.previous = None, None, None
         self._last_accepted.clear()
 
     # ------------------------------------------------------------------ SYNC
@@ -500,6 +534,7 @@ class Target:
         self.stats.syncs += 1
         if self.state == TargetState.ARMED:
             self.state = TargetState.RUNNING
+        self._refresh_poll_due()
         command, saturated, computed = self._zero, 0, False
         if self.state == TargetState.RUNNING:
             inputs = self._tick_inputs(tick)
@@ -513,10 +548,10 @@ class Target:
             self._pending.clear()
         cycles = self.meter.tick(computed, saturated)
         self.stats.last_cycles = cycles.cycles
-        config = self.config  # overrun_s(...) > 0, without re-checking the validated config
-        if config.dsp_clock.time_s(cycles.cycles) > config.max_share * config.period_s:
+        config = self._config  # overrun_s(...) > 0, without re-checking the validated config
+        if config.dsp_clock.time_s(cycles.cycles) > self._max_tick_s:
             self.stats.overruns += 1
-        if self.config.hold_compute:
+        if config.hold_compute:
             self.clock.sleep_until(arrival_s + cycles.reply_time_s)
         self._reply(tick, command, cycles.reply_cycles)
         if self._after_reply is not None:
@@ -545,9 +580,9 @@ class Target:
             return frame
         if frame is not None and _older(frame.tick, tick):
             del self._pending[frame_id]
-            self.rejects.count(StaleError(f"0x{frame_id:03X} of tick {frame.tick} at {tick}"))
+            self._count(StaleError(f"0x{frame_id:03X} of tick {frame.tick} at {tick}"))
         else:
-            self.rejects.count(MissingError(f"0x{frame_id:03X} of tick {tick}"))
+            self._count(MissingError(f"0x{frame_id:03X} of tick {tick}"))
         if held.frame is None or held.tick is None or (tick - held.tick) & TICK_MASK != 1:
             return None
         return self._hold(frame_id, held, tick)
@@ -555,16 +590,11 @@ class Target:
     def _remember(
         self, frame_id: int, held: _Held, frame: SensorFrame | ReferenceFrame
     ) -> None:
-        if frame_id == codec.SENSOR_ID and isinstance(frame, SensorFrame):
+        if frame_id == codec.SENSOR_ID:
             previous = held.frame
-            consecutive = (
-                isinstance(previous, SensorFrame) and held.tick is not None
-                and (frame.tick - held.tick) & TICK_MASK == 1
-            )
-            held.delta = (
-                tuple(map(operator.sub, frame.counts, previous.counts))
-                if consecutive and isinstance(previous, SensorFrame) else None
-            )
+            consecutive = held.tick is not None and (frame.tick - held.tick) & TICK_MASK == 1
+            held.previous = (previous if consecutive and isinstance(previous, SensorFrame)
+                             else None)
         held.tick, held.frame = frame.tick, frame
 
     def _hold(self, frame_id: int, held: _Held, tick: int) -> SensorFrame | ReferenceFrame:
@@ -572,14 +602,16 @@ class Target:
         assert frame is not None
         if isinstance(frame, SensorFrame):
             self.stats.held_sensor += 1
-            delta = held.delta or (0,) * N_JOINTS
+            previous = held.previous
+            delta = (map(operator.sub, frame.counts, previous.counts) if previous is not None
+                     else (0,) * N_JOINTS)
             frame = SensorFrame(tick, tuple(c + d for c, d in zip(frame.counts, delta,
                                                                   strict=True)))
         else:
             self.stats.held_reference += 1
             frame = frame._replace(tick=tick)
         # a held value is good for one period only: it is not remembered as fresh
-        held.tick, held.frame, held.delta = None, None, None
+        held.tick, held.frame, held.previous = None, None, None
         return frame
 
     def _compute(
@@ -600,14 +632,15 @@ class Target:
         return command, int(np.count_nonzero(out.saturated))
 
     def _reply(self, tick: int, command: npt.NDArray[np.float32], cycles: int) -> None:
-        mode = MODE_OF_DRIVE[self.drive_mode]
-        low, high = codec.COMMAND_RANGE[mode]
-        values = command.clip(low, high).tolist()
+        clipped = self._command_buffer  # command is finite: max then min is the clip
+        np.maximum(command, self._command_low, out=clipped)
+        np.minimum(clipped, self._command_high, out=clipped)
+        counts = self._status_counts
+        if counts is None:
+            counts = self._status_counts = self.rejects.status_counts()
         with batch_of(self.bus):  # uvcan: COMMAND and STATUS in one wake-up of the host
-            self._send(codec.encode_command(tick, mode, values))
-            self._send(codec.encode_status(
-                tick, min(cycles, TICK_MASK), self.state, self.rejects.status_counts()
-            ))
+            self._send(codec.encode_command(tick, self._command_mode, clipped.tolist()))
+            self._send(codec.encode_status(tick, min(cycles, TICK_MASK), self.state, counts))
 
     def _send(self, encoded: codec.Encoded) -> None:
         """Send through a message prepared once per ID (the bus encodes it at once)."""
