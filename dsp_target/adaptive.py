@@ -211,7 +211,7 @@ class AdaptiveLaw:
         self._gain += self._outer
         self._gain += self._initial
         np.matmul(self._gain, x[..., None], out=self._products)
-        np.sum(self._products[..., 0], axis=0, out=self._torque)
+        np.add.reduce(self._products[..., 0], axis=0, out=self._torque)
         # P_I of eq. (31)
         np.multiply(e, self._pi_rate, out=self._pi_integral_next)
         self._pi_integral_next += self._pi_integral
@@ -236,9 +236,9 @@ class AdaptiveLaw:
             np.maximum(self._decay, F32(0.0), out=self._decay)
             np.multiply(self._integral, self._decay, out=self._gain)
             self._integral_next += self._gain
-        if self._projected:
-            np.clip(self._integral_next, self._s_bound_neg, self._s_bound,
-                    out=self._integral_next)
+        if self._projected:  # the clip as max then min (np.clip's own order, without its wrapper)
+            np.maximum(self._integral_next, self._s_bound_neg, out=self._integral_next)
+            np.minimum(self._integral_next, self._s_bound, out=self._integral_next)
 
     def commit(self, saturated: BoolArray) -> None:
         """Keep this tick's integral increments for the joints not saturated (unless frozen)."""

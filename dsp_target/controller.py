@@ -131,8 +131,9 @@ class ControlLaw:
         qdd_r_rad_s2: npt.ArrayLike,
     ) -> ControlOutput:
         """One control period (see the module docstring); references are cast to float32."""
-        q_r, qd_r, qdd_r = (_f32(v, self.n_joints, name) for v, name in (
-            (q_r_rad, "q_r"), (qd_r_rad_s, "qd_r"), (qdd_r_rad_s2, "qdd_r")))
+        n = self.n_joints
+        q_r, qd_r, qdd_r = (_f32(q_r_rad, n, "q_r"), _f32(qd_r_rad_s, n, "qd_r"),
+                            _f32(qdd_r_rad_s2, n, "qdd_r"))
         angle, velocity = self.estimator.update(counts)
         np.subtract(q_r, angle, out=self._error)
         np.subtract(qd_r, velocity, out=self._error_rate)

@@ -95,7 +95,9 @@ class OutputStage:
     ]:
         """(command, saturated) for this tick's torques; views overwritten on the next call."""
         np.multiply(torque_nm, self._amps_per_nm, out=self.current_a)
-        np.clip(self.current_a, self._negative_limit, self.current_limit_a, out=self._clipped)
+        # the clips as max then min: np.clip's own order, without its Python wrapper
+        np.maximum(self.current_a, self._negative_limit, out=self._clipped)
+        np.minimum(self._clipped, self.current_limit_a, out=self._clipped)
         np.not_equal(self._clipped, self.current_a, out=self.saturated)
         self.current_a[:] = self._clipped
         if self.drive_mode == "current":
@@ -103,7 +105,8 @@ class OutputStage:
             return self.command, self.saturated
         np.multiply(self.current_a, self._duty_per_amp, out=self.command)
         self.command += velocity_rad_s * self._duty_per_rad_s
-        np.clip(self.command, F32(-1.0), F32(1.0), out=self._clipped)
+        np.maximum(self.command, F32(-1.0), out=self._clipped)
+        np.minimum(self._clipped, F32(1.0), out=self._clipped)
         self.saturated |= self._clipped != self.command
         self.command[:] = self._clipped
         return self.command, self.saturated

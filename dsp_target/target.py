@@ -304,6 +304,9 @@ class Target:
             auth=secoc is not None,
         )
         self._guards = SequenceGuards(codec.COUNTER_WIDTH_BITS)
+        #: The guards of the sequenced IDs, looked up once (each is reset in place).
+        self._guard_of = {frame_id: self._guards.guard(frame_id)
+                          for frame_id in (codec.SYNC_ID, codec.ARM_ID, *PERIOD_IDS)}
         self._pending: dict[int, SensorFrame | ReferenceFrame] = {}
         self._held = {frame_id: _Held() for frame_id in PERIOD_IDS}
         self._heartbeat_alive = 0
@@ -459,13 +462,13 @@ class Target:
         """Sequence check and bookkeeping of a decoded frame (raises to reject it)."""
         if isinstance(frame, (SensorFrame, ReferenceFrame)):  # the most frequent first
             self._check_conflict(frame_id, frame)
-            self._guards.accept(frame_id, frame.tick)
+            self._guard_of[frame_id].accept(frame.tick)
             self._pending[frame_id] = self._last_accepted[frame_id] = frame
         elif isinstance(frame, SyncFrame):
-            self._guards.accept(frame_id, frame.tick)
+            self._guard_of[frame_id].accept(frame.tick)
         elif isinstance(frame, ArmFrame):
             self._check_arm(frame)
-            self._guards.accept(frame_id, frame.alive)
+            self._guard_of[frame_id].accept(frame.alive)
             self._on_arm(frame)
         # HEARTBEAT_HOST: accepted without a sequence check (a restarted host restarts it)
 
@@ -521,7 +524,7 @@ class Target:
 
     def _restart_sequence(self) -> None:
         for frame_id in (codec.SYNC_ID, *PERIOD_IDS):
-            self._guards.guard(frame_id).reset()
+            self._guard_of[frame_id].reset()
         self._pending.clear()
         for held in self._held.values():
             held.tick, held.frame, held.previous = None, None, None
@@ -562,12 +565,13 @@ class Target:
     ) -> tuple[tuple[int, ...], npt.NDArray[np.float32], npt.NDArray[np.float32],
                npt.NDArray[np.float32]] | None:
         """Counts and reference of tick k (fresh or held one period), or None."""
-        sensor = self._take(codec.SENSOR_ID, tick)
-        references = [self._take(frame_id, tick) for frame_id in REFERENCE_IDS]
-        if sensor is None or any(r is None for r in references):
+        take = self._take  # each one counts its own missing or stale frame
+        sensor, first, second = (take(codec.SENSOR_ID, tick), take(REFERENCE_IDS[0], tick),
+                                 take(REFERENCE_IDS[1], tick))
+        if sensor is None or first is None or second is None:
             return None
         assert isinstance(sensor, SensorFrame)
-        q_r, qd_r, qdd_r = _reference_rows(references)  # type: ignore[arg-type]
+        q_r, qd_r, qdd_r = _reference_rows([first, second])  # type: ignore[list-item]
         return sensor.counts, q_r, qd_r, qdd_r
 
     def _take(self, frame_id: int, tick: int) -> SensorFrame | ReferenceFrame | None:
@@ -662,7 +666,9 @@ def _reference_rows(
     references: list[ReferenceFrame],
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32]]:
     """q_r, q̇_r, q̈_r of the 8 joints from the per-arm REFERENCE frames, in float32."""
-    first, second = sorted(references, key=lambda r: r.first_joint)
+    first, second = references
+    if second.first_joint < first.first_joint:  # sorted by first joint
+        first, second = second, first
     if first.first_joint == 0 and second.first_joint == JOINTS_PER_ARM == N_JOINTS // 2:
         rows = np.array((first.q_rad + second.q_rad, first.qd_rad_s + second.qd_rad_s,
                          first.qdd_rad_s2 + second.qdd_rad_s2), dtype=F32)
