@@ -194,6 +194,9 @@ class _StopFlag:
 @click.option("--wake-before-sync-us", type=click.FloatRange(0.0, 1e6), default=0.0,
               show_default=True,
               help="Block until this long before the next SYNC is due, then poll (0: block).")
+@click.option("--spin-us", type=click.FloatRange(0.0, 1e6), default=0.0, show_default=True,
+              help="uvcan: spin this long of each wait before blocking (a frame that comes "
+                   "soon is taken without a wake-up; off on a single core; 0: block).")
 @click.option("--auth", "auth_key_source", default=None, metavar="stdin|FILE",
               help="Authenticate frames (SecOC-style): the key as hex from standard input "
                    "(`stdin`: how `run` hands it over) or from a file only you can read.")
@@ -201,7 +204,7 @@ def target(
     bus_spec: str, kind: str, gains: str | None, structure: str, drive_mode: str,
     period_s: float, sync_timeout_periods: int, sync_timeout_min_s: float,
     hold_compute: bool, max_share: float, clock_ns: float, heartbeat_period_s: float,
-    realtime_priority: int, cpus: str, wake_before_sync_us: float,
+    realtime_priority: int, cpus: str, wake_before_sync_us: float, spin_us: float,
     auth_key_source: str | None,
 ) -> int:
     """Run the DSP target: block on the bus, answer each SYNC with COMMAND and STATUS."""
@@ -222,7 +225,7 @@ def target(
             max_share=max_share, heartbeat_period_s=heartbeat_period_s, structure=structure,
             dsp_clock=DspClock(cycle_s=clock_ns * 1e-9),
             realtime_priority=realtime_priority, cpus=_cpu_list(cpus),
-            wake_before_sync_s=wake_before_sync_us * 1e-6,
+            wake_before_sync_s=wake_before_sync_us * 1e-6, spin_s=spin_us * 1e-6,
         )
 
         def build(controller_kind: str, drive: str) -> ControlLaw:

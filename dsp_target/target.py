@@ -110,7 +110,7 @@ from dualarm_hil.protocol.errors import (
     StaleError,
 )
 from dualarm_hil.protocol.secoc import SecOc
-from dualarm_hil.protocol.uvcan import batch_of
+from dualarm_hil.protocol.uvcan import batch_of, set_spin
 
 F32 = np.float32
 TICK_MASK = 0xFFFFFFFF
@@ -189,6 +189,7 @@ class TargetConfig:
     | realtime_priority      | 1    | SCHED_FIFO priority of the loop, 1..99; 0 = normal |
     | cpus                   | —    | CPUs the loop may run on; () = any                 |
     | wake_before_sync_s     | s    | block until this long before SYNC is due, then poll |
+    | spin_s                 | s    | uvcan: spin this long of each wait before blocking |
     """
 
     period_s: float = SAMPLING_PERIOD_S
@@ -203,10 +204,12 @@ class TargetConfig:
     realtime_priority: int = 0
     cpus: tuple[int, ...] = ()
     wake_before_sync_s: float = 0.0
+    spin_s: float = 0.0
 
     def __post_init__(self) -> None:
         _positive("period_s", self.period_s)
         _non_negative("wake_before_sync_s", self.wake_before_sync_s)
+        _non_negative("spin_s", self.spin_s)
         if not isinstance(self.realtime_priority, int) or not 0 <= self.realtime_priority <= 99:
             raise TargetConfigError(
                 f"realtime_priority: {self.realtime_priority!r}; allowed an integer 0..99"
@@ -355,12 +358,14 @@ class Target:
         ``config.realtime_priority`` / ``config.cpus`` when permitted (one line in the log
         either way); the garbage collector frozen and off, a young collection run right
         after a reply when due (the target is idle until the next tick's frames); float
-        warnings of a diverging law silenced once for the loop instead of per tick.
+        warnings of a diverging law silenced once for the loop instead of per tick. The bus
+        keeps the uvcan spin budget ``config.spin_s`` (no-op on other buses).
         """
         with _scheduling(self.config.realtime_priority, self.config.cpus, self.log), \
                 _collector_off() as collect_when_due, np.errstate(all="ignore"):
             self._float_errors_silenced = True
             self._after_reply = collect_when_due
+            set_spin(self.bus, self.config.spin_s)
             receive = self._receive_waking_early if self.config.wake_before_sync_s else (
                 self.bus.recv)
             now = self.clock.now

@@ -49,6 +49,10 @@ WALL_SPIN_S = 0.4e-3
 HOST_LOST_SHARE = 0.5
 #: Lost ticks remembered (the watchdog asks about the current one).
 LOST_TICKS_KEPT = 16
+#: Lock-step: host and target spin this long of each wait on uvcan before they block (the
+#: reply, and the next tick's frames, come within a few hundred µs; a blocked process's
+#: wake-up costs more than that on the development VMs). Off on a single core.
+LOCKSTEP_SPIN_S = 2e-3
 #: Longest single wait on the bus (s), so the loop re-checks its conditions.
 RECV_SLICE_S = 0.05
 
@@ -81,6 +85,8 @@ class Clock(Protocol):
     drops_frames_to_stalled_target: ClassVar[bool]
     #: A configured start time (``start_unix_s``) is used rather than the time now.
     keeps_given_start: ClassVar[bool]
+    #: The uvcan spin budget of each wait, host and target (s; 0: block at once).
+    bus_spin_s: ClassVar[float]
 
     def target_options(self) -> list[str]:
         """Extra ``dualarm-hil target`` options this clock needs."""
@@ -137,9 +143,11 @@ class VirtualClock:
     drops_frames_to_stalled_target: ClassVar[bool] = True
     # A given start time is kept: the same seed and start give the same bus-log stamps.
     keeps_given_start: ClassVar[bool] = True
+    bus_spin_s: ClassVar[float] = LOCKSTEP_SPIN_S
 
     def target_options(self) -> list[str]:
-        return ["--sync-timeout-s", repr(VIRTUAL_TARGET_SYNC_TIMEOUT_S)]
+        return ["--sync-timeout-s", repr(VIRTUAL_TARGET_SYNC_TIMEOUT_S),
+                "--spin-us", repr(self.bus_spin_s * 1e6)]
 
     def babble_processes(self, bus_text: str) -> Babbler | None:
         return None
@@ -221,6 +229,8 @@ class WallClock:
     drops_frames_to_stalled_target: ClassVar[bool] = False
     # Stamps are real times: the run starts now.
     keeps_given_start: ClassVar[bool] = False
+    # The target wakes early and polls by itself (target_options); the host sleeps to t_k.
+    bus_spin_s: ClassVar[float] = 0.0
 
     @property
     def period_s(self) -> float:

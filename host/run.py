@@ -47,6 +47,7 @@ from dualarm_hil.protocol.benchlock import claim_free
 from dualarm_hil.protocol.bus import BusSpec, open_bus
 from dualarm_hil.protocol.codec import controller_named, drive_mode_named
 from dualarm_hil.protocol.secoc import SecOc, new_key
+from dualarm_hil.protocol.uvcan import set_spin
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_TARGET = 0, 1, 2, 3
 #: Files a run writes per simulated second (paper-joint-4kg, 5 s: telemetry.csv 6.6 MB,
@@ -314,6 +315,7 @@ def _run_on_channel(config: RunConfig, spec: BusSpec, timing: LinkTiming, out: P
                 bus = open_bus(spec)
             except (can.CanError, OSError, ValueError) as error:
                 raise _BusStartError(f"cannot open bus {spec.to_text()}: {error}") from None
+            set_spin(bus, clock.bus_spin_s)
             try:
                 if with_target:
                     target = ManagedTarget(target_options(config, spec, clock),

@@ -40,7 +40,11 @@ Semantics, as python-can's socketcan:
   so external tools see each frame), ``recv`` returns the rest of a batch without a system
   call and reads without ``select`` while data is waiting; the opt-in polling mode
   (``poll=True`` or ``$DUALARM_UVCAN_POLL=1``) spins on the socket instead of blocking, for
-  machines with a core per process (:func:`polling_advice` says when it would hurt);
+  machines with a core per process (:func:`polling_advice` says when it would hurt); a
+  spin budget (``spin_us=N``, :func:`set_spin`) spins up to N µs of each wait before it
+  blocks: a reply that comes soon is taken without a wake-up (on the development VMs a
+  blocked process's wake-up costs ~80 µs and more CPU than the spin), a long wait blocks as
+  usual. It is off on a single core (the spinner would hold the core its peer needs);
 * ``send()`` never blocks (its ``timeout`` is accepted and ignored). Linux caps a datagram
   socket's receive queue at ``net.unix.max_dgram_qlen`` (default 10) frames, so each peer has a
   bounded user-space transmit queue of ``tx_queue_frames`` frames (default 4096), flushed on
@@ -110,6 +114,11 @@ CHANNEL_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
 SOCKET_SUFFIX = ".sock"
 ENV_BASE_DIR = "DUALARM_UVCAN_DIR"
 ENV_POLL = "DUALARM_UVCAN_POLL"
+#: When set, the spin budget of every bus of the process in µs (wins over ``spin_us`` and
+#: :func:`set_spin`: for A/B measurements, and machines where spinning hurts).
+ENV_SPIN_US = "DUALARM_UVCAN_SPIN_US"
+#: Cores the spin budget needs (one per spinning process: the bench's host and target).
+SPIN_MIN_CORES = 2
 DEFAULT_TX_QUEUE_FRAMES = 4096
 RCVBUF_BYTES = 1 << 18
 SNDBUF_BYTES = 1 << 17
@@ -452,16 +461,46 @@ def _poll_mode(poll: bool | None) -> bool:
     if poll is None:
         poll = os.environ.get(ENV_POLL, "0").strip().lower() in ("1", "true", "yes", "on")
     if poll:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
-            os.cpu_count() or 1)
-        LOG.info("uvcan: polling mode (recv spins instead of blocking) on %d core(s)", cores)
+        LOG.info("uvcan: polling mode (recv spins instead of blocking) on %d core(s)",
+                 available_cores())
     return bool(poll)
+
+
+def available_cores() -> int:
+    """CPUs this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
+        os.cpu_count() or 1)
+
+
+def _spin_budget_s(spin_us: float) -> float:
+    """The spin budget in s (``$DUALARM_UVCAN_SPIN_US`` if set, else ``spin_us``): 0 on
+    fewer than :data:`SPIN_MIN_CORES` cores."""
+    override = os.environ.get(ENV_SPIN_US, "").strip()
+    if override:
+        try:
+            spin_us = float(override)
+        except ValueError:
+            raise UvcanConfigError(f"uvcan spin budget ${ENV_SPIN_US} {override!r}: allowed is "
+                                   "a number >= 0 (µs)") from None
+    if not (spin_us >= 0.0):
+        raise UvcanConfigError(f"uvcan spin_us {spin_us!r}: allowed is a number >= 0")
+    if spin_us and available_cores() < SPIN_MIN_CORES:
+        LOG.info("uvcan: spin budget off on %d core(s): it needs %d", available_cores(),
+                 SPIN_MIN_CORES)
+        return 0.0
+    return spin_us * 1e-6
+
+
+def set_spin(bus: can.BusABC, spin_s: float) -> None:
+    """Give a uvcan bus a spin budget of ``spin_s`` per wait (see the module docstring);
+    a no-op on any other python-can bus."""
+    if isinstance(bus, UserspaceVcanBus):
+        bus.spin_s = _spin_budget_s(spin_s * 1e6)
 
 
 def polling_advice(processes: int) -> str | None:
     """One line when the polling mode would hurt: fewer cores than spinning processes."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
-        os.cpu_count() or 1)
+    cores = available_cores()
     if cores >= processes:
         return None
     return (f"uvcan polling mode: {processes} processes spin on {cores} core(s); each steals "
@@ -499,10 +538,12 @@ class UserspaceVcanBus(can.BusABC):
         tx_queue_frames: int = DEFAULT_TX_QUEUE_FRAMES,
         base_dir: str | os.PathLike[str] | None = None,
         poll: bool | None = None,
+        spin_us: float = 0.0,
         **kwargs: Any,
     ) -> None:
-        """Open the bus; extra python-can keywords (bitrate, data_bitrate, timing,
-        single_handle ...) are accepted and ignored: the userspace bus has no wire timing."""
+        """Open the bus (``spin_us``: spin this long of each wait before blocking); extra
+        python-can keywords (bitrate, data_bitrate, timing, single_handle ...) are accepted
+        and ignored: the userspace bus has no wire timing."""
         self.channel = validate_channel(channel)
         if tx_queue_frames < 0:
             raise UvcanConfigError(f"uvcan tx_queue_frames {tx_queue_frames}: allowed is >= 0")
@@ -517,6 +558,7 @@ class UserspaceVcanBus(can.BusABC):
         self.rx_malformed = 0
         self.rx_fd_on_classic = 0
         self.poll = _poll_mode(poll)
+        self.spin_s = _spin_budget_s(float(spin_us))
         self._rx_queue: collections.deque[can.Message] = collections.deque()
         self._batch: list[bytes] | None = None
         self._batch_depth = 0
@@ -667,7 +709,7 @@ class UserspaceVcanBus(can.BusABC):
         except BlockingIOError:
             if timeout is not None and timeout <= 0:
                 return None, False
-            waited = self._spin(timeout) if self.poll else self._wait_and_read(timeout)
+            waited = self._spin(timeout) if self.poll else self._spin_then_wait(timeout)
             if waited is None:
                 return None, False
             datagram = waited
@@ -691,10 +733,23 @@ class UserspaceVcanBus(can.BusABC):
         except BlockingIOError:
             return None
 
+    def _spin_then_wait(self, timeout: float | None) -> bytes | None:
+        """Spin up to the spin budget, then block for the rest of ``timeout``."""
+        spin_s = self.spin_s
+        if spin_s <= 0.0:
+            return self._wait_and_read(timeout)
+        if timeout is not None and timeout <= spin_s:
+            return self._spin(timeout)
+        datagram = self._spin(spin_s)
+        if datagram is not None:
+            return datagram
+        return self._wait_and_read(None if timeout is None else timeout - spin_s)
+
     def _spin(self, timeout: float | None) -> bytes | None:
-        """Polling mode: try the socket until a datagram is there or the time is up."""
+        """Try the socket until a datagram is there or the time is up, yielding the core
+        between tries (a process that needs it, on a busy machine, runs instead)."""
         deadline = None if timeout is None else time.perf_counter() + timeout
-        recv = self._rx.recv
+        recv, pass_core = self._rx.recv, os.sched_yield
         while True:
             if self._pending:
                 with self._lock:
@@ -707,6 +762,7 @@ class UserspaceVcanBus(can.BusABC):
                         f"uvcan recv on {self.channel!r}: bus is shut down") from None
                 if deadline is not None and time.perf_counter() >= deadline:
                     return None
+                pass_core()
             except OSError as exc:
                 raise can.CanOperationError(f"uvcan recv on {self.channel!r}: {exc}") from exc
 

@@ -27,8 +27,9 @@ from dualarm_hil.protocol.codec import ArmCommand, Controller, DriveMode, Target
 
 @pytest.mark.parametrize(("field", "value"), [
     ("realtime_priority", -1), ("realtime_priority", 100), ("realtime_priority", 1.5),
-    ("cpus", (-1,)), ("cpus", ("0",)),
-], ids=["priority-negative", "priority-100", "priority-float", "cpu-negative", "cpu-text"])
+    ("cpus", (-1,)), ("cpus", ("0",)), ("spin_s", -1e-3),
+], ids=["priority-negative", "priority-100", "priority-float", "cpu-negative", "cpu-text",
+        "spin-negative"])
 def test_config_rejects_bad_scheduling_fields(field: str, value: object) -> None:
     with pytest.raises(TargetConfigError, match=field):
         TargetConfig(**{field: value})  # type: ignore[arg-type]

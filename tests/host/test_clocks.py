@@ -148,12 +148,15 @@ def test_each_clock_brings_what_its_run_needs(name: str) -> None:
         gc_during = gc.isenabled()
     clock.begin_period(0)  # the wall clock fixes t0 (and its epoch) at the first period
     if name == "virtual":
-        assert "--sync-timeout-s" in clock.target_options()
+        options = clock.target_options()
+        assert "--sync-timeout-s" in options
+        assert float(options[options.index("--spin-us") + 1]) == clock.bus_spin_s * 1e6 > 0
         assert babbler is None and exchange.warmed == 0 and gc_during
         assert clock.log_time(1.25) == 1.25
         assert clock.host_frame_ends_s([], 0.0) == timing().frame_ends_s
     else:
         assert clock.target_options()[0] == "--wake-before-sync-us"
+        assert clock.bus_spin_s == 0.0  # its target wakes early and polls by itself
         assert isinstance(babbler, Babbler) and exchange.warmed == 1 and not gc_during
         assert clock.log_time(1.25) > 1e9  # epoch time
         assert clock.host_frame_ends_s([], 0.0) == [0.0] * 4

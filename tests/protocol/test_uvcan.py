@@ -22,8 +22,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dualarm_hil.protocol import uvcan
 from dualarm_hil.protocol.uvcan import (
     ENV_BASE_DIR,
+    ENV_SPIN_US,
     FLAG_FD,
     FLAG_REMOTE,
     MESSAGE_POSITIONAL_PARAMETERS,
@@ -39,6 +41,7 @@ from dualarm_hil.protocol.uvcan import (
     decode_frame,
     encode_frame,
     polling_advice,
+    set_spin,
     socket_root,
 )
 
@@ -246,6 +249,89 @@ def test_polling_mode_receives_and_times_out(make_bus: BusFactory) -> None:
     threading.Timer(0.01, sender.send, (FRAMES["classic-std"],)).start()
     msg = receiver.recv(2.0)
     assert msg is not None and msg.arbitration_id == 0x123
+
+
+class SelectCounter:
+    """Counts uvcan's blocking waits (its ``_select``)."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.calls = 0
+        original = uvcan._select
+
+        def counted(*args: Any) -> Any:
+            self.calls += 1
+            return original(*args)
+
+        monkeypatch.setattr(uvcan, "_select", counted)
+
+
+@pytest.fixture
+def two_cores(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(uvcan, "available_cores", lambda: 2)
+    monkeypatch.delenv(ENV_SPIN_US, raising=False)
+
+
+def test_spin_budget_takes_a_soon_frame_without_blocking(
+        make_bus: BusFactory, monkeypatch: pytest.MonkeyPatch, two_cores: None) -> None:
+    sender, receiver = make_bus(), make_bus(spin_us=200_000)
+    waits = SelectCounter(monkeypatch)
+    threading.Timer(0.01, sender.send, (FRAMES["classic-std"],)).start()
+    msg = receiver.recv(2.0)
+    assert msg is not None and msg.arbitration_id == 0x123
+    assert waits.calls == 0  # taken while spinning
+
+
+def test_spin_budget_then_blocks_for_the_rest_of_the_timeout(
+        make_bus: BusFactory, monkeypatch: pytest.MonkeyPatch, two_cores: None) -> None:
+    sender, receiver = make_bus(), make_bus(spin_us=5_000)
+    waits = SelectCounter(monkeypatch)
+    started = time.perf_counter()
+    assert receiver.recv(0.05) is None
+    assert time.perf_counter() - started >= 0.05
+    assert waits.calls >= 1  # the spin ended, the wait blocked
+    threading.Timer(0.05, sender.send, (FRAMES["classic-std"],)).start()
+    msg = receiver.recv(2.0)
+    assert msg is not None and msg.arbitration_id == 0x123
+
+
+def test_set_spin_sets_uvcan_and_leaves_other_buses(make_bus: BusFactory,
+                                                     two_cores: None) -> None:
+    bus = make_bus()
+    assert bus.spin_s == 0.0
+    set_spin(bus, 2e-3)
+    assert bus.spin_s == pytest.approx(2e-3)
+    other = can.Bus(interface="virtual", channel="spin-test")
+    try:
+        set_spin(other, 2e-3)
+        assert not hasattr(other, "spin_s")
+    finally:
+        other.shutdown()
+
+
+def test_spin_budget_is_off_on_one_core(make_bus: BusFactory,
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(uvcan, "available_cores", lambda: 1)
+    monkeypatch.delenv(ENV_SPIN_US, raising=False)
+    assert make_bus(spin_us=2000).spin_s == 0.0
+
+
+@pytest.mark.parametrize(("value", "spin_s"), [("0", 0.0), ("500", 5e-4)], ids=["off", "500us"])
+def test_spin_budget_environment_wins(make_bus: BusFactory, monkeypatch: pytest.MonkeyPatch,
+                                      two_cores: None, value: str, spin_s: float) -> None:
+    monkeypatch.setenv(ENV_SPIN_US, value)
+    bus = make_bus(spin_us=2000)
+    assert bus.spin_s == pytest.approx(spin_s)
+    set_spin(bus, 3e-3)
+    assert bus.spin_s == pytest.approx(spin_s)
+
+
+@pytest.mark.parametrize("value", ["fast", "-1"], ids=["word", "negative"])
+def test_spin_budget_bad_environment_is_refused(make_bus: BusFactory,
+                                                monkeypatch: pytest.MonkeyPatch,
+                                                value: str) -> None:
+    monkeypatch.setenv(ENV_SPIN_US, value)
+    with pytest.raises(UvcanConfigError, match="spin"):
+        make_bus()
 
 
 def test_polling_advice_names_the_cores() -> None:
