@@ -80,6 +80,19 @@ class Drive(Protocol):
         """Advance one sub-step; return the joint torque N·Kt·i (N·m), (8,)."""
         ...
 
+    def advance(self, command: Vector, motor_velocity_rad_s: Vector, dt_s: float) -> Vector:
+        """:meth:`step` for the host loop's hot path: the inputs are float64 (8,) arrays
+        already checked at the edge (the decoder's range checks, the plant's state)."""
+        ...
+
+    def snapshot(self) -> tuple[Any, ...]:
+        """The drive's state now, for :meth:`restore`."""
+        ...
+
+    def restore(self, snapshot: tuple[Any, ...]) -> None:
+        """Back to a :meth:`snapshot` (the host's speculative plant segment, rewound)."""
+        ...
+
 
 def _per_joint(name: str, value: float | Sequence[float] | Vector) -> Vector:
     """A positive finite value per joint from 1, 4 (joints 5–8 mirror) or 8 values."""
@@ -132,10 +145,22 @@ class IdealCurrentDrive:
         self._current_a = np.zeros(N_JOINTS)
         self._saturated = np.zeros(N_JOINTS, dtype=bool)
 
+    def snapshot(self) -> tuple[Any, ...]:
+        """Current and flags now (arrays are replaced by each step, never mutated)."""
+        return self._current_a, self._saturated
+
+    def restore(self, snapshot: tuple[Any, ...]) -> None:
+        """Back to a :meth:`snapshot`."""
+        self._current_a, self._saturated = snapshot
+
     def step(self, command: Vector, motor_velocity_rad_s: Vector, dt_s: float) -> Vector:
         """``command`` is the motor current (A); the velocity does not matter here."""
-        current_a = _checked("command", command)
-        _checked_dt(dt_s)
+        return self.advance(_checked("command", command), motor_velocity_rad_s,
+                            _checked_dt(dt_s))
+
+    def advance(self, command: Vector, motor_velocity_rad_s: Vector, dt_s: float) -> Vector:
+        """:meth:`step` without the checks (see :meth:`Drive.advance`)."""
+        current_a = command
         self._saturated = np.abs(current_a) > self.current_limit_a
         self._current_a = np.clip(current_a, -self.current_limit_a, self.current_limit_a)
         return JOINT_TORQUE_PER_A * self._current_a
@@ -210,6 +235,14 @@ class PwmVoltageDrive:
         self._voltage_v = np.zeros(N_JOINTS)
         self._saturated = np.zeros(N_JOINTS, dtype=bool)
 
+    def snapshot(self) -> tuple[Any, ...]:
+        """Current, voltage and flags now (replaced by each step, never mutated)."""
+        return self._current_a, self._voltage_v, self._saturated
+
+    def restore(self, snapshot: tuple[Any, ...]) -> None:
+        """Back to a :meth:`snapshot`."""
+        self._current_a, self._voltage_v, self._saturated = snapshot
+
     def quantize(self, duty: Vector) -> Vector:
         """Clamp ``duty`` to [-1, 1] and round it to the PWM levels (see the class doc)."""
         half = self._half_levels
@@ -218,9 +251,13 @@ class PwmVoltageDrive:
 
     def step(self, command: Vector, motor_velocity_rad_s: Vector, dt_s: float) -> Vector:
         """``command`` is the duty in [-1, 1] (values outside are clamped and flagged)."""
-        duty = _checked("command", command)
-        omega_rad_s = _checked("motor_velocity_rad_s", motor_velocity_rad_s)
-        dt_s = _checked_dt(dt_s)
+        return self.advance(_checked("command", command),
+                            _checked("motor_velocity_rad_s", motor_velocity_rad_s),
+                            _checked_dt(dt_s))
+
+    def advance(self, command: Vector, motor_velocity_rad_s: Vector, dt_s: float) -> Vector:
+        """:meth:`step` without the checks (see :meth:`Drive.advance`)."""
+        duty, omega_rad_s = command, motor_velocity_rad_s
         self._voltage_v = self.quantize(duty) * self.bus_voltage_v
         steady_a = (self._voltage_v - BACK_EMF_V_S_PER_RAD * omega_rad_s) / RESISTANCE_OHM
         if self.inductance_h is None:

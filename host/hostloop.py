@@ -388,17 +388,31 @@ class Host:
         """A delivered SYNC still awaits its COMMAND and STATUS."""
         return bool(self._awaiting)
 
-    def use_wait(self) -> None:
+    def use_wait(self, model: VirtualClock) -> None:
         """Work that does not depend on the target's replies, done while they are awaited in
-        lock-step (the target computes meanwhile): M and h at t_k, the trajectory at
-        t_{k+1}, and log chunks that are about to fill. It changes no result and no byte."""
+        lock-step (the target computes meanwhile): M and h at t_k, the period's first plant
+        segment (speculative, :mod:`host.stepping`), the trajectory at t_{k+1}, and log
+        chunks that are about to fill. It changes no result and no byte."""
         self.plant.prepare_step()
+        if not self.watchdog.tripped:
+            self._speculate(model)
         next_t_s = (self.tick + 1) * self.period_s
         self._next_sample = (next_t_s, self.trajectory.sample(next_t_s))
         if self.telemetry is not None:
             self.telemetry.flush_if_due(WAIT_FLUSH_HEADROOM_ROWS)
         if self.bus_log is not None:
             self.bus_log.flush_if_due(WAIT_FLUSH_HEADROOM_ROWS * FRAMES_PER_PERIOD)
+
+    def _speculate(self, model: VirtualClock) -> None:
+        """The first segment, to where COMMAND(k) arrives if the target's cycle count is
+        the last one's and the uplink adds no delay."""
+        sync_end_s = self._awaiting.get(self.tick)
+        if sync_end_s is None:
+            return
+        arrival_s = model.command_arrival_s(sync_end_s, self._last_cycles * DSP_CYCLE_S,
+                                            self.faults.babblers(sync_end_s))
+        self.stepper.speculate((self.tick + 1) * self.period_s,
+                               max(arrival_s, self._last_up_arrival_s))
 
     def _collect_replies(self, tick: int) -> TickRecord:
         """The target's frames of this period (as the clock takes them); COMMAND(k)'s record."""

@@ -371,6 +371,8 @@ class PegPlant(DualArmPlant):
     """The plant in the peg world; records the peg's depth and contact force after every
     PyBullet step, and writes them to ``record_path`` (peg.csv) on close."""
 
+    rewindable = False  # contacts carry solver state from step to step; records per step
+
     def __init__(self, config: PlantConfig, geometry: PegGeometry, contact: ContactParameters,
                  fixture_top_m: Vector, record_path: Path | None = None) -> None:
         self.geometry, self.contact, self.fixture_top_m = geometry, contact, fixture_top_m

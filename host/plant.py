@@ -56,9 +56,10 @@ live in one process.
 
 from __future__ import annotations
 
+import itertools
 import math
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -89,6 +90,23 @@ from dualarm_hil.paper.parameters import (
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
 
+
+def _vector_solver() -> Callable[[Matrix, Vector], Vector]:
+    """x of A·x = b for one (n, n) A and one (n,) b: the LAPACK gufunc that
+    ``numpy.linalg.solve`` calls for a vector b, without its ~3 µs of dispatch per call
+    (bit-identical results; the host solves 4 per period). ``numpy.linalg.solve`` where the
+    gufunc is not there. The plant's M + D_r is positive definite: never singular."""
+    try:
+        from numpy.linalg import _umath_linalg
+
+        return cast(Callable[[Matrix, Vector], Vector], _umath_linalg.solve1)
+    except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
+        return cast(Callable[[Matrix, Vector], Vector], np.linalg.solve)
+
+
+_solve = _vector_solver()
+_flat = itertools.chain.from_iterable
+
 MIN_SUBSTEPS = 4
 ZEROS_8 = (0.0,) * N_JOINTS
 #: A Heun step keeps PyBullet's velocity (a joint-limit constraint acted) when it is
@@ -96,6 +114,18 @@ ZEROS_8 = (0.0,) * N_JOINTS
 VELOCITY_MATCH_RAD2_S2 = 1e-20
 #: Tolerance on q0 outside the joint limits, rad.
 LIMIT_TOLERANCE_RAD = 1e-9
+
+
+@dataclass(frozen=True)
+class PlantSnapshot:
+    """Where a step began (see :meth:`DualArmPlant.snapshot`)."""
+
+    q_rad: Vector
+    qd_rad_s: Vector
+    qdd_rad_s2: Vector
+    time_s: float
+    state: JointState | None
+    dynamics: tuple[Matrix, Vector] | None
 
 
 class PlantError(RobotModelError):
@@ -451,7 +481,7 @@ class DualArmPlant:
             torque = torque + total_torque_nm(self.disturbances, self._time_s, self._q)
         h = self.config.substep_s
         mass, bias = self._dynamics_at_start()
-        qdd = np.linalg.solve(mass + self._rotor_matrix_kgm2, torque - bias)
+        qdd = _solve(mass + self._rotor_matrix_kgm2, torque - bias)
         self._pybullet_step(h, torque - self._reflected_kgm2 * qdd)
         q, qd = self._read_joints()
         self._commit(q, qd, (qd - self._qd) / h, self._time_s + h)
@@ -477,6 +507,28 @@ class DualArmPlant:
         t_k do not depend on the command). The results are bit-identical either way."""
         if self._dynamics_now is None:
             self._dynamics_now = self._dynamics(self._q_list, self._qd_list)
+
+    #: The world can be put back exactly where a step began (:meth:`snapshot`,
+    #: :meth:`rewind`): no contacts (whose solver carries state between steps), no
+    #: per-step records.
+    rewindable: bool = True
+
+    def snapshot(self) -> PlantSnapshot:
+        """The state now, for :meth:`rewind` (arrays are replaced, never mutated: no copies)."""
+        return PlantSnapshot(self._q, self._qd, self._qdd, self._time_s, self._state,
+                             self._dynamics_now)
+
+    def rewind(self, snapshot: PlantSnapshot) -> None:
+        """Put the plant back at ``snapshot`` (taken since the last reset or payload change):
+        PyBullet's joints and everything the next step starts from, bit for bit."""
+        p.resetJointStatesMultiDof(
+            self.model.body_id, self.model.joint_indices,
+            snapshot.q_rad.reshape(N_JOINTS, 1).tolist(),
+            targetVelocities=snapshot.qd_rad_s.reshape(N_JOINTS, 1).tolist(),
+            physicsClientId=self._client,
+        )
+        self._commit(snapshot.q_rad, snapshot.qd_rad_s, snapshot.qdd_rad_s2, snapshot.time_s)
+        self._state, self._dynamics_now = snapshot.state, snapshot.dynamics
 
     def _dynamics_at_start(self) -> tuple[Matrix, Vector]:
         ready = self._dynamics_now
@@ -508,11 +560,12 @@ class DualArmPlant:
         """q̈ = (M + D_r)⁻¹(τ + τ_friction(q̇) − h): the exact rotor-inertia solve."""
         if self._has_friction:
             torque = torque + self.friction_torque_nm(qd)
-        return cast(Vector, np.linalg.solve(mass + self._rotor_matrix_kgm2, torque - bias))
+        return _solve(mass + self._rotor_matrix_kgm2, torque - bias)
 
     def _dynamics(self, q_list: list[float], qd_list: list[float]) -> tuple[Matrix, Vector]:
         body, client = self.model.body_id, self._client
-        mass = np.array(p.calculateMassMatrix(body, q_list, physicsClientId=client))
+        mass = np.fromiter(_flat(p.calculateMassMatrix(body, q_list, physicsClientId=client)),
+                           float, N_JOINTS * N_JOINTS).reshape(N_JOINTS, N_JOINTS)
         bias = np.array(p.calculateInverseDynamics(body, q_list, qd_list, self._zeros_list,
                                                    physicsClientId=client))
         return mass, bias

@@ -42,7 +42,7 @@ class FakeExchange:
     def awaiting_replies(self) -> bool:
         return self.awaiting > 0
 
-    def use_wait(self) -> None:
+    def use_wait(self, model: VirtualClock) -> None:
         self.waits_used += 1
 
     def waiting_pointless(self) -> bool:

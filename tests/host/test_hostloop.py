@@ -58,6 +58,16 @@ def test_a_command_acts_at_its_exact_arrival(hosts: list[Host]) -> None:
     assert host.schedule.discarded_stale == 0
 
 
+def test_lockstep_speculates_the_first_segment_and_keeps_it(hosts: list[Host]) -> None:
+    """Tick 0 has no cycle count yet (its speculation is rewound); from then on the fake
+    target's constant cycles put COMMAND(k) where it was predicted."""
+    host, _ = _host(hosts, FakeTarget(cycles=3000))
+    for _ in range(5):
+        host.run_tick()
+    assert (host.stepper.speculations_kept, host.stepper.speculations_rewound) == (4, 1)
+    assert host.stepper.segments == 10
+
+
 def test_frames_go_out_in_due_order_each_tick(hosts: list[Host]) -> None:
     host, bus = _host(hosts, FakeTarget())
     sent_before = len(bus.sent)
