@@ -119,6 +119,8 @@ ENV_POLL = "DUALARM_UVCAN_POLL"
 ENV_SPIN_US = "DUALARM_UVCAN_SPIN_US"
 #: Cores the spin budget needs (one per spinning process: the bench's host and target).
 SPIN_MIN_CORES = 2
+#: The adaptive spin never shrinks below this (s).
+SPIN_FLOOR_S = 20e-6
 DEFAULT_TX_QUEUE_FRAMES = 4096
 RCVBUF_BYTES = 1 << 18
 SNDBUF_BYTES = 1 << 17
@@ -495,7 +497,7 @@ def set_spin(bus: can.BusABC, spin_s: float) -> None:
     """Give a uvcan bus a spin budget of ``spin_s`` per wait (see the module docstring);
     a no-op on any other python-can bus."""
     if isinstance(bus, UserspaceVcanBus):
-        bus.spin_s = _spin_budget_s(spin_s * 1e6)
+        bus.set_spin_budget(spin_s)
 
 
 def polling_advice(processes: int) -> str | None:
@@ -559,6 +561,7 @@ class UserspaceVcanBus(can.BusABC):
         self.rx_fd_on_classic = 0
         self.poll = _poll_mode(poll)
         self.spin_s = _spin_budget_s(float(spin_us))
+        self._spin_now_s = self.spin_s
         self._rx_queue: collections.deque[can.Message] = collections.deque()
         self._batch: list[bytes] | None = None
         self._batch_depth = 0
@@ -733,16 +736,26 @@ class UserspaceVcanBus(can.BusABC):
         except BlockingIOError:
             return None
 
+    def set_spin_budget(self, spin_s: float) -> None:
+        """Spin up to ``spin_s`` of each wait before blocking (``$DUALARM_UVCAN_SPIN_US``
+        wins; 0 on a single core)."""
+        self.spin_s = self._spin_now_s = _spin_budget_s(spin_s * 1e6)
+
     def _spin_then_wait(self, timeout: float | None) -> bytes | None:
-        """Spin up to the spin budget, then block for the rest of ``timeout``."""
-        spin_s = self.spin_s
-        if spin_s <= 0.0:
+        """Spin up to the spin budget, then block for the rest of ``timeout``. The budget
+        adapts: a spin that ends without a frame halves the next one (down to
+        :data:`SPIN_FLOOR_S`: the peer is not running, a busy machine), one that gets a
+        frame doubles it back up to ``spin_s``."""
+        if self.spin_s <= 0.0:
             return self._wait_and_read(timeout)
+        spin_s = self._spin_now_s = min(max(self._spin_now_s, SPIN_FLOOR_S), self.spin_s)
         if timeout is not None and timeout <= spin_s:
             return self._spin(timeout)
         datagram = self._spin(spin_s)
         if datagram is not None:
+            self._spin_now_s = 2.0 * spin_s
             return datagram
+        self._spin_now_s = 0.5 * spin_s
         return self._wait_and_read(None if timeout is None else timeout - spin_s)
 
     def _spin(self, timeout: float | None) -> bytes | None:
