@@ -7,12 +7,18 @@ each tick is handed out, so a tick's figure is everything the target loop does f
 decode, checks, law, budget model, encode, replies, the SYNC timeout and heartbeat polls.
 The bus itself (sockets, wake-ups) is not in it: that is ``bench.lockstep``'s in-loop figure.
 
+``--idle-us``: the fake bus sleeps this long before handing out each tick's first frame
+(outside the tick's figure), as the real target blocks between ticks; measured, a 500 µs
+sleep makes the same tick ~2x dearer in CPU time (the wake-up costs it its warm caches),
+which is most of the gap between this figure and the real loop's.
+
 Frames: trajectory C for the reference, the counts of the reference 2 ms earlier (the law
 has an error to work on); or, with ``--log``, the host's frames of a run's candump ``-L``
 bus log, whose target replies (COMMAND, STATUS) must come back byte for byte (checked:
 the replay's ``replies_match``).
 
     .venv/bin/python bench/target_cpu.py [--ticks 3000] [--repetitions 5] [--log bus.log]
+                                          [--idle-us 500]
 
 Only ``dualarm_hil`` is imported, so the interpreter of another tree's venv measures that
 tree (A/B: run both, interleaved). Prints JSON: median and p90 of the per-tick CPU (µs) of
@@ -23,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import itertools
 import json
 import statistics
 import time
@@ -97,14 +102,19 @@ def _candump_frame(line: str) -> tuple[int, bytes]:
 
 
 class FeedBus:
-    """Duck-typed python-can bus: ``recv`` hands out the frames, ``send`` keeps the replies;
-    stamps ``time.process_time`` when the first frame of a tick (a SENSOR) goes out."""
+    """Duck-typed python-can bus: ``recv`` hands out the frames, ``send`` keeps the replies.
 
-    def __init__(self, frames: Sequence[can.Message]) -> None:
+    Before the first frame of a tick (a SENSOR) goes out, it stamps ``time.process_time``
+    (the end of the previous tick), sleeps ``idle_s``, and stamps again (the tick's start).
+    """
+
+    def __init__(self, frames: Sequence[can.Message], idle_s: float = 0.0) -> None:
         self._frames = frames
         self._next = 0
+        self._idle_s = idle_s
         self.sent: list[tuple[int, bytes]] = []
-        self.stamps_s: list[float] = []
+        self.ends_s: list[float] = []
+        self.starts_s: list[float] = []
 
     @property
     def done(self) -> bool:
@@ -116,7 +126,10 @@ class FeedBus:
         message = self._frames[self._next]
         self._next += 1
         if message.arbitration_id == codec.SENSOR_ID:
-            self.stamps_s.append(time.process_time())
+            self.ends_s.append(time.process_time())
+            if self._idle_s:
+                time.sleep(self._idle_s)
+            self.starts_s.append(time.process_time())
         return message
 
     def send(self, message: can.Message, timeout: float | None = None) -> None:
@@ -127,22 +140,25 @@ class FeedBus:
         yield
 
 
-def one_run(frames: Sequence[can.Message]) -> tuple[list[float], list[tuple[int, bytes]]]:
+def one_run(frames: Sequence[can.Message], idle_s: float = 0.0
+            ) -> tuple[list[float], list[tuple[int, bytes]]]:
     """Per-tick CPU (µs) of one fresh target over ``frames``, and what it sent."""
-    bus = FeedBus(frames)
+    bus = FeedBus(frames, idle_s)
     target = Target(bus, make_controller("adaptive"),  # type: ignore[arg-type]
                     TargetConfig(sync_timeout_min_s=30.0), log=lambda _line: None)
     target.run(lambda: bus.done)
-    stamps = bus.stamps_s
-    return [(b - a) * 1e6 for a, b in itertools.pairwise(stamps)], bus.sent
+    # a tick: from its start stamp to the next tick's end stamp (the last has none)
+    ticks = zip(bus.starts_s[:-1], bus.ends_s[1:], strict=True)
+    return [(end - start) * 1e6 for start, end in ticks], bus.sent
 
 
 def measure(frames: Sequence[can.Message], repetitions: int,
-            expected: list[tuple[int, bytes]] | None = None) -> dict[str, Any]:
+            expected: list[tuple[int, bytes]] | None = None, idle_s: float = 0.0
+            ) -> dict[str, Any]:
     """Median and p90 per repetition, their median over repetitions; the replay check."""
     medians, p90s, matches = [], [], []
     for _ in range(repetitions):
-        per_tick_us, sent = one_run(frames)
+        per_tick_us, sent = one_run(frames, idle_s)
         per_tick_us = per_tick_us[50:]  # warm-up: first numpy calls, first cost-table keys
         medians.append(statistics.median(per_tick_us))
         p90s.append(statistics.quantiles(per_tick_us, n=10)[-1])
@@ -153,6 +169,7 @@ def measure(frames: Sequence[can.Message], repetitions: int,
         "target_cpu_us_per_tick_p90": round(statistics.median(p90s), 1),
         "median_per_repetition": [round(m, 1) for m in medians],
         "repetitions": repetitions,
+        "idle_us": idle_s * 1e6,
     }
     if expected is not None:
         result["replies_match"] = all(matches)
@@ -164,12 +181,15 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--ticks", type=int, default=TICKS)
     parser.add_argument("--repetitions", type=int, default=REPETITIONS)
     parser.add_argument("--log", type=Path, help="replay the host frames of this bus log")
+    parser.add_argument("--idle-us", type=float, default=0.0,
+                        help="sleep before each tick (the real target blocks between ticks)")
     args = parser.parse_args(argv)
+    idle_s = args.idle_us * 1e-6
     if args.log is None:
-        result = measure(synthetic_frames(args.ticks), args.repetitions)
+        result = measure(synthetic_frames(args.ticks), args.repetitions, idle_s=idle_s)
     else:
         feed, replies = logged_frames(args.log)
-        result = measure(feed, args.repetitions, replies)
+        result = measure(feed, args.repetitions, replies, idle_s)
     import dualarm_hil
 
     result["tree"] = str(Path(dualarm_hil.__file__).resolve().parent.parent)

@@ -95,13 +95,13 @@ class OutputStage:
     ]:
         """(command, saturated) for this tick's torques; views overwritten on the next call."""
         np.multiply(torque_nm, self._amps_per_nm, out=self.current_a)
-        # the clips as max then min: np.clip's own order, without its Python wrapper
-        np.maximum(self.current_a, self._negative_limit, out=self._clipped)
-        np.minimum(self._clipped, self.current_limit_a, out=self._clipped)
-        np.not_equal(self._clipped, self.current_a, out=self.saturated)
-        self.current_a[:] = self._clipped
+        # the clips as max then min: np.clip's own order, without its Python wrapper; the
+        # clipped current goes to the command (its value in current drive)
+        np.maximum(self.current_a, self._negative_limit, out=self.command)
+        np.minimum(self.command, self.current_limit_a, out=self.command)
+        np.not_equal(self.command, self.current_a, out=self.saturated)
+        self.current_a[:] = self.command
         if self.drive_mode == "current":
-            self.command[:] = self.current_a
             return self.command, self.saturated
         np.multiply(self.current_a, self._duty_per_amp, out=self.command)
         self.command += velocity_rad_s * self._duty_per_rad_s

@@ -68,7 +68,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -132,6 +132,8 @@ STAGE_OF_KIND = {
 }
 #: States an ARM may arm from (ARMED: the host repeating its ARM until it sees ARMED).
 ARMABLE_STATES = (TargetState.DISARMED, TargetState.SAFE, TargetState.ARMED)
+#: The float-error context of a tick inside run(), which silences them for the whole loop.
+_SILENCED = nullcontext()
 
 
 class TargetError(Exception):
@@ -627,17 +629,18 @@ class Target:
         self, counts: tuple[int, ...], q_r: npt.NDArray[np.float32],
         qd_r: npt.NDArray[np.float32], qdd_r: npt.NDArray[np.float32],
     ) -> tuple[npt.NDArray[np.float32], int]:
-        if self._float_errors_silenced:  # run() holds np.errstate(all="ignore")
+        # a diverging gain set gives inf/NaN (see below); run() holds np.errstate(all="ignore")
+        with _SILENCED if self._float_errors_silenced else np.errstate(all="ignore"):
             out = self.controller.step(counts, q_r, qd_r, qdd_r)
-        else:
-            with np.errstate(all="ignore"):  # a diverging gain set gives inf/NaN, see below
-                out = self.controller.step(counts, q_r, qd_r, qdd_r)
+            # a finite sum means finite values; else (or an overflowing sum) look at each
+            all_finite = math.isfinite(np.add.reduce(out.command))
         self.stats.computed += 1
         command = out.command
-        finite = np.isfinite(command)
-        if not finite.all():
-            self.stats.non_finite_commands += 1
-            command = np.where(finite, command, F32(0.0)).astype(F32)
+        if not all_finite:
+            finite = np.isfinite(command)
+            if not finite.all():
+                self.stats.non_finite_commands += 1
+                command = np.where(finite, command, F32(0.0)).astype(F32)
         return command, int(np.count_nonzero(out.saturated))
 
     def _reply(self, tick: int, command: npt.NDArray[np.float32], cycles: int) -> None:

@@ -63,6 +63,7 @@ class VelocityEstimator:
             if filter_cutoff_hz > 0.0
             else 1.0
         )
+        self._filtered = bool(self._alpha != F32(1.0))
         self._previous_counts = np.zeros(n_joints, dtype=np.int64)
         self._delta = np.zeros(n_joints, dtype=np.int64)
         self._raw = np.zeros(n_joints, dtype=F32)
@@ -85,9 +86,10 @@ class VelocityEstimator:
         if self._primed:
             np.subtract(current, self._previous_counts, out=self._delta)
             np.multiply(self._delta.astype(F32), self._rate_scale, out=self._raw)
-            # y += α (v − y): α = 1 without a filter, so y = v
+            # y += α (v − y): α = 1 without a filter (the product by 1 is exact: skipped)
             self._raw -= self.velocity_rad_s
-            self._raw *= self._alpha
+            if self._filtered:
+                self._raw *= self._alpha
             self.velocity_rad_s += self._raw
         self._previous_counts[:] = current
         self._primed = True

@@ -47,19 +47,28 @@ def controller(kind: str = "adaptive", drive: str = "current") -> ControlLaw:
     return make_controller(kind, None, "decentralized", drive)
 
 
-class LoudOutput(OutputStage):
-    """An output stage without limits: +-150 A or duty, beyond every COMMAND range."""
+class FixedOutput(OutputStage):
+    """An output stage that commands ``values`` whatever the law asks (no limits)."""
+
+    def __init__(self, drive: str, values: list[float]) -> None:
+        super().__init__(N, drive)
+        self.values = values
 
     def convert(self, torque_nm, velocity_rad_s):
-        self.command[:] = [LOUD, -LOUD] * (self.n_joints // 2)
+        self.command[:] = self.values
         self.saturated[:] = False
         return self.command, self.saturated
 
 
-def loud_controller(kind: str, drive: str) -> ControlLaw:
+def fixed_controller(kind: str, drive: str, values: list[float]) -> ControlLaw:
     law = controller(kind, drive)
-    law.output = LoudOutput(N, drive)
+    law.output = FixedOutput(drive, values)
     return law
+
+
+def loud_controller(kind: str, drive: str) -> ControlLaw:
+    """+-150 A or duty: beyond every COMMAND range."""
+    return fixed_controller(kind, drive, [LOUD, -LOUD] * (N // 2))
 
 
 @pytest.fixture
@@ -183,3 +192,23 @@ def test_status_counts_follow_every_reject(buses) -> None:
     send(host, *tick_frames(4, [0] * N))
     pump(target)
     assert _replies(host)[1].rejects.unknown == 1
+
+
+BIG = 3e38  # finite in float32; eight of them sum to inf
+
+
+@pytest.mark.parametrize(("values", "sent", "non_finite"), [
+    ([1.0, np.nan, -2.0, np.inf, -np.inf, 0.5, 0.0, 3.0],
+     [1.0, 0.0, -2.0, 0.0, 0.0, 0.5, 0.0, 3.0], 1),
+    ([BIG] * N, [codec.COMMAND_RANGE[DriveMode.CURRENT][1]] * N, 0),
+], ids=["nan-and-inf-zeroed", "finite-with-an-overflowing-sum"])
+def test_non_finite_commands_are_zeroed_and_counted(buses, values, sent, non_finite) -> None:
+    host, dsp = buses
+    target = Target(dsp, fixed_controller("adaptive", "current", values),
+                    TargetConfig(heartbeat_period_s=0.0), FakeClock())
+    send(host, codec.encode_arm(1, ArmCommand.ARM, Controller.ADAPTIVE, True, DriveMode.CURRENT),
+         *tick_frames(0, [0] * N))
+    pump(target)
+    command, _ = _replies(host)
+    assert list(command.commands) == pytest.approx(sent)
+    assert target.stats.non_finite_commands == non_finite
