@@ -132,6 +132,23 @@ class TickRecord:
     dsp_cycles: int = 0
 
 
+@dataclass(frozen=True)
+class _PeriodRow:
+    """What one period leaves for its telemetry row and the error statistics, taken as it
+    ends (the arrays are replaced, never mutated, by the plant, schedule and drives)."""
+
+    tick: int
+    t_k: float
+    state: Any
+    counts: NDArray[np.int64]
+    ref: Reference
+    record: TickRecord
+    in_effect: Vector
+    current_a: Vector
+    target_state: int
+    tripped: bool
+
+
 @dataclass
 class _Reentry:
     start_s: float
@@ -241,6 +258,7 @@ class Host:
         self._rearm_tick: int | None = None
         self._missing_in_streak = False
         self._idle_state: TargetState | None = None
+        self._row_due: _PeriodRow | None = None  # the last period's telemetry, see use_wait
 
     @property
     def bus(self) -> can.BusABC:
@@ -393,6 +411,7 @@ class Host:
         lock-step (the target computes meanwhile): M and h at t_k, the period's first plant
         segment (speculative, :mod:`host.stepping`), the trajectory at t_{k+1}, and log
         chunks that are about to fill. It changes no result and no byte."""
+        self.write_period_row()
         self.plant.prepare_step()
         if not self.watchdog.tripped:
             self._speculate(model)
@@ -537,6 +556,7 @@ class Host:
             self.loop_wall_s += time.perf_counter() - started
 
     def _run_tick(self) -> TickRecord:
+        self.write_period_row()  # the wall clock's (lock-step wrote it in use_wait)
         tick = self.integrity.tick = self.tick
         t_k = tick * self.period_s
         for action in self.faults.actions(tick, t_k):
@@ -551,7 +571,9 @@ class Host:
         applied = self.stepper.advance_until(
             t_k + self.period_s, self.brakes if self.watchdog.tripped else None)
         self._account(tick, applied, record)
-        self._write_telemetry(tick, t_k, state, counts, ref, record)
+        self._row_due = _PeriodRow(tick, t_k, state, counts, ref, record,
+                                   self.schedule.in_effect, self.drive.current_a,
+                                   self.counters.target_state, self.watchdog.tripped)
         self.outcomes.close_period(tick)
         self.tick += 1
         return record
@@ -682,19 +704,34 @@ class Host:
             self.babbler(fault, start)
 
     # ------------------------------------------------------------------ telemetry
-    def _write_telemetry(self, tick: int, t_k: float, state: Any, counts: NDArray[np.int64],
-                         ref: Reference, record: TickRecord) -> None:
-        qd_est = self._velocity_estimate(counts)
+    def write_period_row(self) -> None:
+        """The last period's error statistics and telemetry row, if not written yet. Its
+        values are taken when the period ends; the row is written while the next one
+        waits for the target (lock-step), or when it begins (wall clock); the run calls
+        this once more before the logs close (:meth:`finish`)."""
+        row, self._row_due = self._row_due, None
+        if row is None:
+            return
+        state, ref = row.state, row.ref
+        qd_est = self._velocity_estimate(row.counts)
         e = ref.q_rad - state.q_rad
-        if t_k >= self._scored_from_s:
-            self.stats.add(e, ref.qd_rad_s - state.qd_rad_s, self.drive.current_a)
+        if row.t_k >= self._scored_from_s:
+            self.stats.add(e, ref.qd_rad_s - state.qd_rad_s, row.current_a)
         if self.telemetry is None:
             return
+        record = row.record
         per_joint = [ref.q_rad, state.q_rad, ref.qd_rad_s, state.qd_rad_s, qd_est, e,
-                     self.schedule.in_effect, self.drive.current_a]
+                     row.in_effect, row.current_a]
         scalars = [record.latency_s, int(record.late), int(record.missing), record.dsp_cycles,
-                   self.counters.target_state, int(self.watchdog.tripped)]
-        self.telemetry.write(tick, t_k, per_joint, scalars)
+                   row.target_state, int(row.tripped)]
+        self.telemetry.write(row.tick, row.t_k, per_joint, scalars)
+
+    def finish(self) -> None:
+        """The last period's row written, then both logs flushed and closed."""
+        try:
+            self.write_period_row()
+        finally:
+            self.recorder.close()
 
     def _velocity_estimate(self, counts: NDArray[np.int64]) -> Vector:
         previous = self._last_counts if self._last_counts is not None else counts

@@ -463,8 +463,10 @@ def _safe_exit(host: Host) -> tuple[int, str, bool]:
 def _close_logs(host: Host | None) -> None:
     if host is None:
         return
-    host.recorder.close()
-    host.plant.close()
+    try:
+        host.finish()
+    finally:
+        host.plant.close()
 
 
 def safe_state_text(safe_state: dict[str, Any] | None) -> str:

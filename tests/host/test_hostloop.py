@@ -169,3 +169,16 @@ def test_periods_the_host_lost_are_not_the_targets_but_not_endless(hosts: list[H
     assert host.counters.host_overrun_periods == HOST_OVERRUN_LIMIT_PERIODS - 1
     host.run_tick()
     assert host.safe_state == {"tick": 2 + HOST_OVERRUN_LIMIT_PERIODS, "cause": "host overrun"}
+
+
+def test_the_last_period_is_scored_once_the_host_finishes(hosts: list[Host]) -> None:
+    """A period's row and error statistics are written while the next one waits for the
+    target; finish() writes the last one before the logs close."""
+    host, _ = _host(hosts, FakeTarget(cycles=3000))
+    for _ in range(4):
+        host.run_tick()
+    assert host.stats.ticks == 3  # the fourth period's row is still due
+    host.finish()
+    assert host.stats.ticks == 4
+    host.finish()  # nothing left: idempotent
+    assert host.stats.ticks == 4
