@@ -131,11 +131,18 @@ def cpu_text(results: dict[str, Any]) -> list[str]:
     lock = results.get("lockstep")
     if not lock or "tick_us_median" not in lock:
         return []
-    tick = lock["tick_us_median"]
-    host, target = lock["host_cpu_us_per_tick"], lock["target_cpu_us_per_tick"]
-    rest = tick - host - target
-    return [f"lock-step tick {tick:.0f} µs = host CPU {host:.0f} µs + target CPU {target:.0f} µs "
-            f"+ {rest:.0f} µs neither process on a CPU (wake-ups, other load)"]
+    lines = []
+    blocking = lock.get("blocking") or {}
+    if "host_cpu_us_per_tick" in blocking:
+        tick = blocking["tick_us_median"]
+        host, target = blocking["host_cpu_us_per_tick"], blocking["target_cpu_us_per_tick"]
+        lines.append(f"lock-step, blocking waits: tick {tick:.0f} µs = host CPU {host:.0f} µs + "
+                     f"target CPU {target:.0f} µs + {tick - host - target:.0f} µs neither "
+                     "process on a CPU (wake-ups, other load)")
+    lines.append(f"lock-step, spin budget (default): tick {lock['tick_us_median']:.0f} µs; "
+                 f"host CPU {lock['host_cpu_us_per_tick']:.0f} µs, target CPU "
+                 f"{lock['target_cpu_us_per_tick']:.0f} µs (a spinning wait's CPU included)")
+    return lines
 
 
 def error_rows(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:

@@ -1,10 +1,11 @@
 """Lock-step speed: the default scenario over uvcan, logging on, plots off.
 
-``RUNS`` runs of ``DURATION_S`` simulated seconds, each in a fresh process
-(:mod:`bench.runner`), interleaved with as many in uvcan's polling mode: wall time per
-tick of the loop (median of the runs), the real-time factor Ts / tick time, the ratio
-tick time / floor, CPU per tick of host and target, peak RSS of both. Then one shorter
-run under cProfile (host and target) whose top items go into the report.
+``RUNS`` runs of ``DURATION_S`` simulated seconds in each mode (:data:`MODE_ENV`: the
+default spin budget, blocking waits, the polling mode), each in a fresh process
+(:mod:`bench.runner`), interleaved: wall time per tick of the loop (median of the runs),
+the real-time factor Ts / tick time, the ratio tick time / floor, CPU per tick of host and
+target (a spinning wait's CPU included), peak RSS of both. Then one shorter run under
+cProfile (host and target, blocking waits) whose top items go into the report.
 """
 
 from __future__ import annotations
@@ -79,7 +80,8 @@ def aggregate(figures: list[dict[str, Any]], floor_us: float, period_s: float = 
 def profile(workdir: Path, duration_s: float = PROFILE_DURATION_S) -> dict[str, Any]:
     """One run under cProfile: the top items of host and target by own time."""
     profile_dir = workdir / "profile"
-    figures = launch(spec("prof", duration_s, profile_dir=str(profile_dir)),
+    figures = launch(spec("prof", duration_s, profile_dir=str(profile_dir),
+                          env=MODE_ENV["block"]),  # the spin would fill the table
                      workdir / "profile-run").wait(RUN_TIMEOUT_S)
     result: dict[str, Any] = {"duration_s": duration_s, "ticks": figures["ticks_timed"],
                               "tick_us_under_profile": figures["tick_us_mean"]}
@@ -93,43 +95,56 @@ def profile(workdir: Path, duration_s: float = PROFILE_DURATION_S) -> dict[str, 
     return result
 
 
-#: The environment of the polling-mode runs (host and target spin on uvcan).
-POLLING_ENV = {"DUALARM_UVCAN_POLL": "1"}
+#: The modes of the lock-step runs, by the environment of host and target: the product's
+#: default (uvcan's adaptive spin budget, ``host.clocks.LOCKSTEP_SPIN_S``), blocking waits
+#: (spin budget 0), and the opt-in polling mode (both spin all the time).
+MODE_ENV: dict[str, dict[str, str]] = {
+    "spin": {},
+    "block": {"DUALARM_UVCAN_SPIN_US": "0"},
+    "poll": {"DUALARM_UVCAN_POLL": "1"},
+}
 
 
 def interleaved_runs(workdir: Path, runs: int, duration_s: float
-                     ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """``runs`` blocking and ``runs`` polling-mode runs, alternating (the order flips each
-    round), so that the machine's other load hits both alike."""
-    blocking: list[dict[str, Any]] = []
-    polling: list[dict[str, Any]] = []
+                     ) -> dict[str, list[dict[str, Any]]]:
+    """``runs`` runs of each mode, one of each per round (the order rotates each round), so
+    that the machine's other load hits all alike. A mode that spins may crawl on a loaded
+    machine: its failed runs are recorded, not fatal (the default mode's are)."""
+    results: dict[str, list[dict[str, Any]]] = {mode: [] for mode in MODE_ENV}
+    modes = list(MODE_ENV)
     for i in range(runs):
-        order = ("block", "poll") if i % 2 == 0 else ("poll", "block")
-        for mode in order:
-            extra = {"env": POLLING_ENV} if mode == "poll" else {}
+        for mode in modes[i % len(modes):] + modes[:i % len(modes)]:
+            extra = {"env": MODE_ENV[mode]} if MODE_ENV[mode] else {}
             launched = launch(spec(f"{mode}{i}", duration_s, **extra), workdir / f"{mode}{i}")
-            if mode == "block":
-                blocking.append(launched.wait(RUN_TIMEOUT_S))
+            if mode == "spin":
+                results[mode].append(launched.wait(RUN_TIMEOUT_S))
                 continue
-            try:  # spinning processes on a loaded machine may crawl: recorded, not fatal
-                polling.append(launched.wait(RUN_TIMEOUT_S))
+            try:
+                results[mode].append(launched.wait(RUN_TIMEOUT_S))
             except BenchError as error:
-                polling.append({"error": str(error)})
-    return blocking, polling
+                results[mode].append({"error": str(error)})
+    return results
+
+
+def _aggregate_mode(figures: list[dict[str, Any]], floor_us: float) -> dict[str, Any]:
+    done = [f for f in figures if "error" not in f]
+    result = aggregate(done, floor_us) if done else {"tick_us_median": math.nan,
+                                                     "rtf_median": math.nan}
+    result["failed_runs"] = [f["error"] for f in figures if "error" in f]
+    return result
 
 
 def run(workdir: Path, floor_us: float, runs: int = RUNS, duration_s: float = DURATION_S,
         with_profile: bool = True) -> dict[str, Any]:
-    """The lock-step part of the benchmark: blocking and polling mode, interleaved."""
+    """The lock-step part of the benchmark: the default mode (spin budget), blocking and
+    polling mode, interleaved."""
     from dualarm_hil.protocol.uvcan import polling_advice
 
     started = time.perf_counter()
-    figures, polling = interleaved_runs(workdir, runs, duration_s)
-    result = aggregate(figures, floor_us)
-    done = [f for f in polling if "error" not in f]
-    result["polling"] = aggregate(done, floor_us) if done else {
-        "tick_us_median": math.nan, "rtf_median": math.nan}
-    result["polling"]["failed_runs"] = [f["error"] for f in polling if "error" in f]
+    by_mode = interleaved_runs(workdir, runs, duration_s)
+    result = aggregate(by_mode["spin"], floor_us)
+    result["blocking"] = _aggregate_mode(by_mode["block"], floor_us)
+    result["polling"] = _aggregate_mode(by_mode["poll"], floor_us)
     result["polling"]["advice"] = polling_advice(2)
     if with_profile:
         result["profile"] = profile(workdir)

@@ -211,12 +211,21 @@ def goal_rows(results: Mapping[str, Any]) -> list[Row]:
              verdict(lock["rtf_median"], 4.0, True)),
             ("lock-step per-tick cost / floor", fmt(lock["cost_over_floor"]), "<= 1.5",
              verdict(lock["cost_over_floor"], 1.5, False)),
-            ("lock-step CPU per tick host / target (µs)",
+            ("lock-step CPU per tick host / target, spin included (µs)",
              f"{fmt(lock['host_cpu_us_per_tick'])} / {fmt(lock['target_cpu_us_per_tick'])}",
-             "<= 150 / <= 100",
-             "met" if lock["host_cpu_us_per_tick"] <= 150 and lock["target_cpu_us_per_tick"]
-             <= 100 else "MISSED"),
+             "", ""),
         ]
+        blocking = lock.get("blocking")
+        if blocking and "host_cpu_us_per_tick" in blocking:
+            rows += [
+                ("lock-step, blocking waits (spin 0): tick (µs) / RTF",
+                 f"{fmt(blocking['tick_us_median'])} / {fmt(blocking['rtf_median'])}", "", ""),
+                ("lock-step, blocking waits: CPU per tick host / target (µs)",
+                 f"{fmt(blocking['host_cpu_us_per_tick'])} / "
+                 f"{fmt(blocking['target_cpu_us_per_tick'])}", "<= 150 / <= 100",
+                 "met" if blocking["host_cpu_us_per_tick"] <= 150
+                 and blocking["target_cpu_us_per_tick"] <= 100 else "MISSED"),
+            ]
         polling = lock.get("polling")
         if polling:
             rows += [("lock-step, uvcan polling mode: tick (µs) / RTF",

@@ -101,6 +101,19 @@ def test_lockstep_aggregate_takes_medians_and_ratios() -> None:
     assert any("MISSED" in row for row in rows)
 
 
+def test_lockstep_cpu_goal_is_judged_on_the_blocking_runs() -> None:
+    """The default runs spin while they wait: their CPU is not the work; the CPU goal is
+    judged on the blocking runs (spin budget 0)."""
+    result = aggregate([_figures(400.0, 390, 380)], floor_us=200.0)
+    result["blocking"] = aggregate([_figures(700.0, 140, 90)], floor_us=200.0)
+    rows = report.goal_rows({"lockstep": result})
+    cpu = [row for row in rows if row[0].startswith("lock-step, blocking waits: CPU")]
+    assert cpu == [("lock-step, blocking waits: CPU per tick host / target (µs)",
+                    "140 / 90", "<= 150 / <= 100", "met")]
+    spin_cpu = [row for row in rows if "spin included" in row[0]]
+    assert spin_cpu and spin_cpu[0][3] == ""
+
+
 def test_wallclock_analysis_of_a_synthetic_run_dir(tmp_path: Path) -> None:
     header = "tick,latency_s,late,missing\n"
     rows = "".join(f"{k},{'nan' if k == 3 else 1e-4 * (k + 1)},{int(k == 3)},{int(k == 3)}\n"
