@@ -247,7 +247,8 @@ class Host:
         self._order = itertools.count()
         self._downlink: list[tuple[float, int, can.Message, bool]] = []
         self._awaiting: dict[int, float] = {}  # SYNC tick -> its end on the bus (sim s)
-        self._replies: dict[int, dict[int, can.Message]] = {}  # tick -> ID -> real frame
+        # tick -> ID -> the real frame and its decoding
+        self._replies: dict[int, dict[int, tuple[can.Message, codec.Frame]]] = {}
         self._last_synced = -1
         self._last_cycles = 0
         self._last_status_state: TargetState | None = None
@@ -378,11 +379,14 @@ class Host:
             self._awaiting[sync_tick] = due_s
         self._last_synced = max(self._last_synced, sync_tick)
 
-    def _decode(self, msg: can.Message) -> codec.Frame | None:
-        """Decode and check a received frame (host.integrity); count and drop bad ones."""
+    def _decode(self, msg: can.Message, decoded: codec.Frame | None = None,
+                decoded_from: can.Message | None = None) -> codec.Frame | None:
+        """Decode and check a received frame (host.integrity); count and drop bad ones.
+        ``decoded``: the frame already decoded from ``decoded_from``, reused when the fault
+        layer passed that very message on."""
         if msg.arbitration_id in HOST_IDS:
             self.counters.foreign_frames += 1
-        return self.integrity.decode(msg)
+        return self.integrity.decode(msg, decoded if msg is decoded_from else None)
 
     def _queue_tick_frames(self, tick: int, counts: NDArray[np.int64], ref: Reference) -> None:
         t_k = tick * self.period_s
@@ -465,8 +469,9 @@ class Host:
                          model: VirtualClock) -> None:
         """One real frame in lock-step: COMMAND and STATUS of an awaited SYNC are paired
         and given their modelled arrival; anything else is logged at t_k and counted."""
-        real_tick = _reply_tick(msg)
-        if real_tick is None or real_tick not in self._awaiting:
+        reply = _decoded_reply(msg)
+        real_tick = None if reply is None else reply[0]
+        if reply is None or real_tick not in self._awaiting:
             self._log(msg, tick * self.period_s)  # heartbeat, foreign or garbage: on the bus too
             frame = self._decode(msg)  # counted by _decode
             if isinstance(frame, StatusFrame):
@@ -476,19 +481,21 @@ class Host:
             return
         pair = self._replies.setdefault(real_tick, {})
         if msg.arbitration_id in pair:  # a second sender answered this SYNC too
-            self.integrity.second_reply(pair[msg.arbitration_id], msg)
+            self.integrity.second_reply(pair[msg.arbitration_id][0], msg)
             return
-        pair[msg.arbitration_id] = msg
+        pair[msg.arbitration_id] = (msg, reply)
         if len(pair) == 2:
             self._resolve_pair(real_tick, pair, tick, record, model)
 
-    def _resolve_pair(self, j: int, pair: dict[int, can.Message], tick: int,
-                      record: TickRecord, model: VirtualClock) -> None:
+    def _resolve_pair(self, j: int, pair: dict[int, tuple[can.Message, codec.Frame]],
+                      tick: int, record: TickRecord, model: VirtualClock) -> None:
         """COMMAND(j) and STATUS(j) are in; give COMMAND its modelled arrival."""
         sync_end_s = self._awaiting.pop(j)
-        status_msg, command_msg = pair[codec.STATUS_ID], pair[codec.COMMAND_ID]
+        (status_msg, status_frame), (command_msg, command_frame) = (
+            pair[codec.STATUS_ID], pair[codec.COMMAND_ID])
         status_verdict = self.faults.frame("up", status_msg, sync_end_s)
-        status = self._decode(status_verdict.message) if status_verdict.message else None
+        status = (self._decode(status_verdict.message, status_frame, status_msg)
+                  if status_verdict.message else None)
         cycles = self._last_cycles
         if isinstance(status, StatusFrame):
             self._note_status(status)
@@ -502,7 +509,7 @@ class Host:
         self._log(verdict.message, arrival_s)
         if status_verdict.message is not None:
             self._log(status_verdict.message, arrival_s + model.status_wire_s)
-        command = self._decode(verdict.message)
+        command = self._decode(verdict.message, command_frame, command_msg)
         if isinstance(command, CommandFrame):
             state = status.state if isinstance(status, StatusFrame) else None
             self._accept_command(command, arrival_s, tick, record, cycles, state)
@@ -741,11 +748,12 @@ class Host:
         ) / self.period_s
 
 
-def _reply_tick(msg: can.Message) -> int | None:
-    """Tick of a real COMMAND or STATUS frame as the target sent it (None otherwise)."""
+def _decoded_reply(msg: can.Message) -> codec.Frame | None:
+    """A real COMMAND or STATUS frame decoded as the target sent it (None otherwise); its
+    tick is ``frame[0]``."""
     if msg.arbitration_id not in (codec.COMMAND_ID, codec.STATUS_ID) or msg.is_error_frame:
         return None
     try:
-        return int(codec.decode_message(msg)[0])
+        return codec.decode_message(msg)
     except ProtocolError:
         return None

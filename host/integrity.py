@@ -109,10 +109,12 @@ class HostIntegrity:
         else:
             self._reject(ConflictError(f"two different {name}({tick}) frames"), second)
 
-    def decode(self, msg: can.Message) -> codec.Frame | None:
-        """The checked frame, or None (the reason counted; a conflict recorded)."""
+    def decode(self, msg: can.Message, decoded: codec.Frame | None = None
+               ) -> codec.Frame | None:
+        """The checked frame, or None (the reason counted; a conflict recorded);
+        ``decoded``: ``msg`` already decoded by the codec (the checks still run)."""
         try:
-            frame = codec.decode_message(msg)
+            frame = decoded if decoded is not None else codec.decode_message(msg)
             if self.secoc is not None:
                 self.secoc.verify(msg.arbitration_id, msg.data)
             self._check(msg, frame)

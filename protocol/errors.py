@@ -187,8 +187,8 @@ class RejectCounters:
         return sum(getattr(self, name) for name in self.STATUS_ORDER)
 
     def as_dict(self) -> dict[str, int]:
-        """Counters by kind, e.g. for ``summary.json``."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        """Counters by kind, e.g. for ``summary.json`` (the host takes it every tick)."""
+        return {name: getattr(self, name) for name in _COUNTER_NAMES}
 
     def __iter__(self) -> Iterator[int]:
         """The STATUS counts (so a decoded STATUS encodes again)."""
@@ -197,3 +197,7 @@ class RejectCounters:
     def status_counts(self) -> tuple[int, ...]:
         """The counters in STATUS order, each saturated at 65535 (16-bit fields)."""
         return tuple(min(getattr(self, name), STATUS_COUNTER_MAX) for name in self.STATUS_ORDER)
+
+
+#: The counters' names in field order (:meth:`RejectCounters.as_dict`).
+_COUNTER_NAMES = tuple(f.name for f in fields(RejectCounters))
