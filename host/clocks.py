@@ -19,7 +19,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar, Protocol
@@ -45,6 +45,8 @@ WALL_PLANT_MARGIN_S = 0.25e-3
 WALL_TARGET_WAKE_EARLY_S = 0.3e-3
 #: The wall clock sleeps until this long before a deadline, then spins.
 WALL_SPIN_S = 0.4e-3
+#: The wall clock runs the host's idle work (log formatting) only this long before t_k.
+WALL_IDLE_MIN_S = 0.3e-3
 #: The wall clock's host lost a period when it began it this share of a period late.
 HOST_LOST_SHARE = 0.5
 #: Lost ticks remembered (the watchdog asks about the current one).
@@ -53,6 +55,11 @@ LOST_TICKS_KEPT = 16
 #: reply, and the next tick's frames, come within a few hundred µs; a blocked process's
 #: wake-up costs more than that on the development VMs). Off on a single core.
 LOCKSTEP_SPIN_S = 2e-3
+#: Wall clock: the host spins this long of its wait for the reply before it blocks (the
+#: reply comes within a period; its target wakes early and polls by itself). 10 s runs at
+#: 1 kHz on the idle 2-core VM: late commands 0.8-2.1 %, latency p50 190-220 µs, against
+#: 1.7-4.2 % and 272 µs blocking.
+WALL_SPIN_BUDGET_S = 1e-3
 #: Longest single wait on the bus (s), so the loop re-checks its conditions.
 RECV_SLICE_S = 0.05
 
@@ -85,7 +92,8 @@ class Clock(Protocol):
     drops_frames_to_stalled_target: ClassVar[bool]
     #: A configured start time (``start_unix_s``) is used rather than the time now.
     keeps_given_start: ClassVar[bool]
-    #: The uvcan spin budget of each wait, host and target (s; 0: block at once).
+    #: The uvcan spin budget of the host's waits (s; 0: block at once); target_options pass
+    #: the target its own.
     bus_spin_s: ClassVar[float]
 
     def target_options(self) -> list[str]:
@@ -100,8 +108,9 @@ class Clock(Protocol):
     def pacing(self) -> AbstractContextManager[None]:
         """Context of the run's loop (wall: no garbage collection)."""
 
-    def begin_period(self, tick: int) -> None:
-        """Wall: wait for t_k. Virtual: nothing."""
+    def begin_period(self, tick: int, idle: Callable[[], None] | None = None) -> None:
+        """Wall: wait for t_k, running ``idle`` first when there is time for it (the
+        host's log formatting, a little per period). Virtual: nothing."""
 
     def host_frame_ends_s(self, babblers: Sequence[Babble], t_k_s: float) -> list[float]:
         """Due time of SENSOR, REF_A, REF_B, SYNC from t_k (end of each on the bus)."""
@@ -158,8 +167,8 @@ class VirtualClock:
     def pacing(self) -> AbstractContextManager[None]:
         return contextlib.nullcontext()
 
-    def begin_period(self, tick: int) -> None:
-        return None
+    def begin_period(self, tick: int, idle: Callable[[], None] | None = None) -> None:
+        return None  # lock-step: the host formats its logs while it waits (use_wait)
 
     def host_frame_ends_s(self, babblers: Sequence[Babble], t_k_s: float) -> list[float]:
         return self.timing.host_frame_ends_s(babblers, t_k_s)
@@ -229,8 +238,7 @@ class WallClock:
     drops_frames_to_stalled_target: ClassVar[bool] = False
     # Stamps are real times: the run starts now.
     keeps_given_start: ClassVar[bool] = False
-    # The target wakes early and polls by itself (target_options); the host sleeps to t_k.
-    bus_spin_s: ClassVar[float] = 0.0
+    bus_spin_s: ClassVar[float] = WALL_SPIN_BUDGET_S  # the host's bus (see target_options)
 
     @property
     def period_s(self) -> float:
@@ -261,10 +269,12 @@ class WallClock:
         """Fix t0: tick k goes out at t0 + k·Ts."""
         self._t0 = time.perf_counter() + 2 * self.period_s
 
-    def begin_period(self, tick: int) -> None:
+    def begin_period(self, tick: int, idle: Callable[[], None] | None = None) -> None:
         if self._t0 == 0.0:
             self.start()
         t_k = self._t0 + tick * self.period_s
+        if idle is not None and t_k - time.perf_counter() > WALL_IDLE_MIN_S:
+            idle()
         behind_s = time.perf_counter() - t_k
         if behind_s > self.period_s:
             self.overruns += 1

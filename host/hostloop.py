@@ -77,6 +77,8 @@ RUNNING_STATES = (TargetState.ARMED, TargetState.RUNNING)
 HOST_OVERRUN_LIMIT_PERIODS = 100
 #: A log chunk that would fill within this many periods is written while the host waits.
 WAIT_FLUSH_HEADROOM_ROWS = 4
+#: Telemetry rows the wall clock's host formats in its idle time before a period.
+IDLE_FLUSH_ROWS = 4
 #: Frames the bus log gets per period (4 down, 2 up).
 FRAMES_PER_PERIOD = 6
 
@@ -426,6 +428,15 @@ class Host:
         if self.bus_log is not None:
             self.bus_log.flush_if_due(WAIT_FLUSH_HEADROOM_ROWS * FRAMES_PER_PERIOD)
 
+    def use_idle(self) -> None:
+        """Wall clock, before t_k when there is time: a few telemetry rows and the bus
+        log's frames formatted and written, so that no period pays for a whole chunk
+        (same files)."""
+        if self.telemetry is not None:
+            self.telemetry.flush_some(IDLE_FLUSH_ROWS)
+        if self.bus_log is not None:
+            self.bus_log.flush()
+
     def _speculate(self, model: VirtualClock) -> None:
         """The first segment, to where COMMAND(k) arrives if the target's cycle count is
         the last one's and the uplink adds no delay."""
@@ -572,7 +583,7 @@ class Host:
         counts = self.resolvers.counts(state.q_rad)
         ref = self._reference(t_k)
         self._queue_tick_frames(tick, counts, ref)
-        self.clock.begin_period(tick)  # wall: the frames are ready when t_k comes
+        self.clock.begin_period(tick, self.use_idle)  # wall: the frames are ready at t_k
         self.clock.before_replies(self, t_k)
         record = self._collect_replies(tick)
         applied = self.stepper.advance_until(

@@ -112,6 +112,14 @@ class TelemetryWriter:
         if beyond > 0 and self._buffered + headroom_rows >= len(self._ints):
             self._write_rows(beyond)
 
+    def flush_some(self, max_rows: int) -> int:
+        """Write up to ``max_rows`` of the oldest rows beyond the held-back ones (a caller
+        with a little idle time spreads the formatting over periods); the rows written."""
+        count = min(max_rows, self._buffered - self._hold_back)
+        if count > 0:
+            self._write_rows(count)
+        return max(count, 0)
+
     def _write_rows(self, count: int) -> None:
         """Write the oldest ``count`` buffered rows; keep the rest (the held-back rows)."""
         if count and not self._file.closed:

@@ -69,6 +69,23 @@ def test_a_killed_writer_leaves_every_flushed_chunk(tmp_path: Path) -> None:
     assert len(Telemetry(path)) == ROWS
 
 
+def test_rows_written_a_few_at_a_time_keep_the_bytes_and_the_held_back_rows(
+        tmp_path: Path) -> None:
+    """The wall clock's idle work: flush_some writes at most the asked rows, never a
+    held-back one; the file is the same as one written at close."""
+    rows = _rows()
+    path = tmp_path / "t.csv"
+    writer = TelemetryWriter(path, flush_every=50, hold_back_rows=5)
+    written = 0
+    for row in rows:
+        writer.write(*row)
+        written += writer.flush_some(2)
+        assert writer.rows - written >= min(5, writer.rows)  # the held-back rows stay
+    assert len(Telemetry(path)) == written == ROWS - 5
+    writer.close()
+    assert path.read_bytes().split(b"\r\n", 1)[1] == _csv_reference(rows)
+
+
 def test_held_back_rows_are_amended_and_written_in_order(tmp_path: Path) -> None:
     """A late command marks its (older) row; rows stay in order, the bytes as if the row
     had been written with the final flags."""

@@ -155,8 +155,8 @@ def test_each_clock_brings_what_its_run_needs(name: str) -> None:
         assert clock.log_time(1.25) == 1.25
         assert clock.host_frame_ends_s([], 0.0) == timing().frame_ends_s
     else:
-        assert clock.target_options()[0] == "--wake-before-sync-us"
-        assert clock.bus_spin_s == 0.0  # its target wakes early and polls by itself
+        assert clock.target_options() == ["--wake-before-sync-us", "300.0"]
+        assert clock.bus_spin_s > 0  # the host spins for the reply; its target polls
         assert isinstance(babbler, Babbler) and exchange.warmed == 1 and not gc_during
         assert clock.log_time(1.25) > 1e9  # epoch time
         assert clock.host_frame_ends_s([], 0.0) == [0.0] * 4
