@@ -142,9 +142,12 @@ class TickTimer:
 _LAUNCHER = """import sys
 sys.path.insert(0, {path!r})
 {scheduling}
-from dualarm_hil.tools.cli import main
-main()
+from dualarm_hil.common.click_main import run_click_main
+from dualarm_hil.dsp_target.commands import target
+run_click_main(target, sys.argv[1:], prog_name="dualarm-hil target")
 """
+#: How the host starts its target (host.target_proc.target_command), after the Python.
+_TARGET_MODULE = ["-m", "dualarm_hil.dsp_target"]
 
 #: Gives the target's TargetConfig other scheduling defaults (``dualarm-hil target`` has no
 #: option for them yet): the measured effect of a proposal.
@@ -175,7 +178,7 @@ def _wrap_target(profile_path: Path | None, target_path: str | None, workdir: Pa
         line = command(options)
         head, rest = [line[0]], line[1:]
         if target_path or scheduling:
-            if rest[:2] != ["-m", "dualarm_hil"]:
+            if rest[:2] != _TARGET_MODULE:
                 raise RuntimeError(f"unexpected target command line {line}")
             launcher = workdir / "target_launcher.py"
             extra = _SCHEDULING.format(priority=int(scheduling.get("priority", 0)),

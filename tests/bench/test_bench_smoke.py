@@ -223,3 +223,21 @@ def test_every_wall_clock_rate_of_the_bench_has_a_feasible_schedule() -> None:
         spec = BusSpec(interface="uvcan", channel="x",
                        data_bitrate=data_bitrate_for(1.0 / rate_hz))
         assert link_timing(spec, 1.0 / rate_hz).load < 1.0
+
+
+def test_target_launcher_runs_the_target_command(tmp_path: Path,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """An A/B of target versions (``target_path``) starts the target through a launcher
+    that puts the other sources first; it runs ``dualarm-hil target`` itself."""
+    import subprocess
+    import sys
+
+    import dualarm_hil.host.target_proc as target_proc
+    from bench.runner import _wrap_target
+
+    monkeypatch.setattr(target_proc, "target_command", target_proc.target_command)
+    _wrap_target(None, str(Path.cwd()), tmp_path)
+    line = target_proc.target_command(["--help"])
+    assert line[:2] == [sys.executable, str(tmp_path / "target_launcher.py")]
+    shown = subprocess.run(line, capture_output=True, text=True, timeout=60, check=True)
+    assert "dualarm-hil target" in shown.stdout and "--spin-us" in shown.stdout
