@@ -65,6 +65,7 @@ class Resolvers:
         self._stuck = np.zeros(N_JOINTS, dtype=bool)
         self._stuck_pending = np.zeros(N_JOINTS, dtype=bool)
         self._stuck_value = np.zeros(N_JOINTS, dtype=np.int64)
+        self._any_stuck = False
         self._last: Counts | None = None
 
     @property
@@ -103,17 +104,19 @@ class Resolvers:
             self._stuck[joint] = True
         else:
             self._stuck_pending[joint] = True
+        self._any_stuck = True
 
     def unstick(self, joint: int) -> None:
         """Let ``joint``'s reading follow the shaft again."""
         self._check_joint(joint)
         self._stuck[joint] = False
         self._stuck_pending[joint] = False
+        self._any_stuck = bool(self._stuck.any() or self._stuck_pending.any())
 
     def counts(self, q_joint_rad: Vector) -> Counts:
         """Readings of the 8 resolvers at joint angles ``q_joint_rad`` (rad)."""
         q = np.asarray(q_joint_rad, dtype=float)
-        if q.shape != (N_JOINTS,) or not np.all(np.isfinite(q)):
+        if q.shape != (N_JOINTS,) or not math.isfinite(q.sum()):  # a sum of angles: no overflow
             raise ResolverError(
                 f"q_joint_rad: expected {N_JOINTS} finite values, got {q_joint_rad!r}"
             )
@@ -123,13 +126,17 @@ class Resolvers:
             # others' noise sequence unchanged.
             noise = np.rint(self._rng.normal(0.0, self.noise_counts_std, N_JOINTS))
             reading = reading + noise.astype(np.int64)
+        if self._any_stuck:
+            reading = self._stuck_reading(reading)
+        self._last = reading
+        return reading.copy()
+
+    def _stuck_reading(self, reading: Counts) -> Counts:
         if self._stuck_pending.any():
             self._stuck_value[self._stuck_pending] = reading[self._stuck_pending]
             self._stuck |= self._stuck_pending
             self._stuck_pending[:] = False
-        reading = np.where(self._stuck, self._stuck_value, reading)
-        self._last = reading
-        return reading.copy()
+        return np.where(self._stuck, self._stuck_value, reading)
 
     def counts_to_joint_rad(self, counts: Counts) -> Vector:
         """The pure inverse :func:`counts_to_joint_rad` (offsets are not removed)."""
