@@ -56,9 +56,9 @@ LOST_TICKS_KEPT = 16
 #: wake-up costs more than that on the development VMs). Off on a single core.
 LOCKSTEP_SPIN_S = 2e-3
 #: Wall clock: the host spins this long of its wait for the reply before it blocks (the
-#: reply comes within a period; its target wakes early and polls by itself). 10 s runs at
-#: 1 kHz on the idle 2-core VM: late commands 0.8-2.1 %, latency p50 190-220 µs, against
-#: 1.7-4.2 % and 272 µs blocking.
+#: reply comes within a period; its target wakes early and polls by itself). At 1 kHz on
+#: the idle 2-core VM: late commands 1.4 % in 10 s and 0.95 % in the bench's 60 s, latency
+#: p50 194-196 µs, against 1.7-4.2 % and 272 µs with the host blocking (10 s runs).
 WALL_SPIN_BUDGET_S = 1e-3
 #: Longest single wait on the bus (s), so the loop re-checks its conditions.
 RECV_SLICE_S = 0.05

@@ -161,3 +161,14 @@ def test_each_clock_brings_what_its_run_needs(name: str) -> None:
         assert clock.log_time(1.25) > 1e9  # epoch time
         assert clock.host_frame_ends_s([], 0.0) == [0.0] * 4
     assert gc.isenabled()
+
+
+def test_wall_clock_runs_the_idle_work_only_with_time_to_spare() -> None:
+    """The host's log formatting goes before t_k when t_k is far enough, never when late."""
+    clock = WallClock(timing())
+    calls: list[int] = []
+    clock.begin_period(0, lambda: calls.append(0))  # t_0 is two periods ahead
+    assert calls == [0]
+    time.sleep(0.01)  # now ten periods behind
+    clock.begin_period(1, lambda: calls.append(1))
+    assert calls == [0]
