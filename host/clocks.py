@@ -186,13 +186,16 @@ class VirtualClock:
         whatever the fault layer then makes of them."""
         host.use_wait(self)  # the target computes now; its timing is modelled, not measured
         deadline = time.perf_counter() + self.reply_timeout_s
-        while host.awaiting_replies() and not host.waiting_pointless():
+        pointless = host.waiting_pointless()  # looked at again after each empty wait
+        while host.awaiting_replies() and not pointless:
             left_s = deadline - time.perf_counter()
             if left_s <= 0:
                 break
             msg = host.bus.recv(min(left_s, RECV_SLICE_S))
             if msg is not None:
                 host.receive_modelled(msg, tick, record, self)
+            else:
+                pointless = host.waiting_pointless()
 
     def command_arrival_s(self, sync_end_s: float, compute_s: float,
                           babblers: Sequence[Babble]) -> float:

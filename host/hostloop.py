@@ -43,7 +43,7 @@ from dualarm_hil.host.buslog import BusLog
 from dualarm_hil.host.clocks import Clock, VirtualClock
 from dualarm_hil.host.drives import Drive
 from dualarm_hil.host.faults import Action, Babble, FaultInjector
-from dualarm_hil.host.integrity import HOST_IDS, HostIntegrity
+from dualarm_hil.host.integrity import HOST_IDS, HostIntegrity, frame_tick
 from dualarm_hil.host.outcomes import CommandOutcomes
 from dualarm_hil.host.rundir import ErrorStats
 from dualarm_hil.host.stepping import PlantStepper
@@ -376,7 +376,7 @@ class Host:
 
     def _note_sync(self, msg: can.Message, due_s: float) -> None:
         """The target answers a SYNC it accepts: one newer than the last (lock-step)."""
-        sync_tick = codec.decode_message(msg)[0]
+        sync_tick = frame_tick(msg)  # our own, uncorrupted SYNC: no decoding needed
         if sync_tick > self._last_synced and self.target_alive():
             self._awaiting[sync_tick] = due_s
         self._last_synced = max(self._last_synced, sync_tick)

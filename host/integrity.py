@@ -53,6 +53,12 @@ _NAMES = {m.frame_id: m.name for m in codec._DB.messages}
 _SEEN_TICKS = 8
 
 
+def frame_tick(msg: can.Message) -> int:
+    """The tick (E2E counter) of a SYNC, COMMAND or STATUS frame, read without decoding
+    (bytes 1-4 after the CRC byte, little endian, as the DBC lays them out)."""
+    return int.from_bytes(msg.data[1:5], "little")
+
+
 class HostIntegrity:
     """Protects what the host sends; checks, counts and records what it receives."""
 
@@ -82,7 +88,7 @@ class HostIntegrity:
         """A frame the host put on the bus (SYNC: its replies may come from now on)."""
         if msg.arbitration_id == codec.SYNC_ID and len(msg.data) >= 5:
             self.last_sync_sent = max(self.last_sync_sent,
-                                      int.from_bytes(msg.data[1:5], "little"))
+                                      frame_tick(msg))
 
     # ------------------------------------------------------------------ receiving
     def admit_reply(self, msg: can.Message) -> bool:
@@ -94,7 +100,7 @@ class HostIntegrity:
             if self.secoc is not None and not self.secoc.authentic(msg.arbitration_id,
                                                                    msg.data):
                 raise AuthError(f"0x{msg.arbitration_id:03X}: MAC does not verify")
-            self._check_not_early(msg.arbitration_id, int.from_bytes(msg.data[1:5], "little"))
+            self._check_not_early(msg.arbitration_id, frame_tick(msg))
         except ProtocolError as error:
             self._reject(error, msg)
             return False
@@ -102,7 +108,7 @@ class HostIntegrity:
 
     def second_reply(self, first: can.Message, second: can.Message) -> None:
         """Lock-step pairing: a second frame of an ID for the same tick (the first is kept)."""
-        tick = int.from_bytes(second.data[1:5], "little")
+        tick = frame_tick(second)
         name = _NAMES[second.arbitration_id]
         if bytes(first.data) == bytes(second.data):
             self._reject(RepeatedError(f"{name}({tick}) again"), second)
