@@ -68,6 +68,8 @@ def aggregate(figures: list[dict[str, Any]], floor_us: float, period_s: float = 
         "cost_over_floor": ratio(tick, floor_us),
         "host_cpu_us_per_tick": host_cpu,
         "target_cpu_us_per_tick": target_cpu,
+        "host_path_us_p50": _median_of(figures, "host_path_us_p50"),
+        "target_side_us_p50": _median_of(figures, "target_side_us_p50"),
         "exit_codes": [f["exit_code"] for f in figures],
         "late_commands": [f["summary"]["late_commands"] for f in figures],
         "memory_mib": {
@@ -75,6 +77,11 @@ def aggregate(figures: list[dict[str, Any]], floor_us: float, period_s: float = 
             "target": max(target_hwm) / 1024,
         },
     }
+
+
+def _median_of(figures: list[dict[str, Any]], key: str) -> float:
+    values = [f[key] for f in figures if f.get(key) is not None]
+    return median(values) if values else math.nan
 
 
 def profile(workdir: Path, duration_s: float = PROFILE_DURATION_S) -> dict[str, Any]:

@@ -211,6 +211,10 @@ def goal_rows(results: Mapping[str, Any]) -> list[Row]:
              verdict(lock["rtf_median"], 4.0, True)),
             ("lock-step per-tick cost / floor", fmt(lock["cost_over_floor"]), "<= 1.5",
              verdict(lock["cost_over_floor"], 1.5, False)),
+            ("lock-step critical path, medians: replies → next SYNC (host) / SYNC → "
+             "replies (µs)",
+             f"{fmt(lock.get('host_path_us_p50', math.nan))} / "
+             f"{fmt(lock.get('target_side_us_p50', math.nan))}", "", ""),
             ("lock-step CPU per tick host / target, spin included (µs)",
              f"{fmt(lock['host_cpu_us_per_tick'])} / {fmt(lock['target_cpu_us_per_tick'])}",
              "", ""),

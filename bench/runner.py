@@ -4,6 +4,7 @@ The run is :func:`host.run.execute_run` as ``dualarm-hil run`` does it (the targ
 as its child, uvcan, logging on), with instruments that do not change what it does:
 
 * every ``Host.run_tick`` is timed (``perf_counter_ns`` around the call: ~0.3 µs);
+* lock-step: the critical path's two halves per tick (:class:`PathStamps`);
 * the target's CPU time over the loop and its peak RSS (VmHWM) are read from ``/proc`` at
   the first and the last tick (the target is this process's child);
 * the host's peak RSS is this process's ``ru_maxrss`` (a fresh process: only the run);
@@ -56,6 +57,48 @@ def proc_hwm_kib(pid: int) -> int | None:
     except OSError:
         return None
     return None
+
+
+class PathStamps:
+    """Lock-step critical path, from stamps per tick (``perf_counter``, ~0.2 µs a tick):
+    when the period's frames are out (after ``Host.deliver_until``) and when its replies are
+    in (``Host._resolve_pair``). The host's path is replies(k) → frames(k+1) out; the
+    target's side is frames(k) out → replies(k) in (the target's work, the transport, and
+    whatever the host does first)."""
+
+    def __init__(self) -> None:
+        self.out_s: dict[int, float] = {}
+        self.in_s: dict[int, float] = {}
+
+    def install(self) -> None:
+        from dualarm_hil.host.hostloop import Host
+
+        stamps = self
+        deliver, resolve = Host.deliver_until, Host._resolve_pair
+
+        def deliver_until(host: Any, limit_s: float) -> None:
+            deliver(host, limit_s)
+            stamps.out_s[host.tick] = time.perf_counter()
+
+        def resolve_pair(host: Any, *args: Any) -> None:
+            stamps.in_s.setdefault(host.tick, time.perf_counter())
+            resolve(host, *args)
+
+        Host.deliver_until = deliver_until  # type: ignore[method-assign]
+        Host._resolve_pair = resolve_pair  # type: ignore[method-assign]
+
+    def result(self) -> dict[str, float | None]:
+        """Medians in µs (None without paired ticks)."""
+        target = [self.in_s[k] - self.out_s[k] for k in self.in_s if k in self.out_s]
+        host = [self.out_s[k + 1] - self.in_s[k] for k in self.in_s if k + 1 in self.out_s]
+        return {"target_side_us_p50": _median_us(target), "host_path_us_p50": _median_us(host)}
+
+
+def _median_us(values_s: list[float]) -> float | None:
+    if not values_s:
+        return None
+    ordered = sorted(values_s)
+    return ordered[len(ordered) // 2] * 1e6
 
 
 def child_pids() -> list[int]:
@@ -202,6 +245,8 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
     config = build_config(spec.get("scenario", "paper-joint-4kg"), spec.get("overrides", {}))
     timer = TickTimer(config.ticks)
     timer.install()
+    stamps = PathStamps()
+    stamps.install()
     profile_dir = Path(spec["profile_dir"]) if spec.get("profile_dir") else None
     profiler = None
     if profile_dir is not None:
@@ -231,6 +276,7 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
     wall_s = time.perf_counter() - started
     summary = result.summary
     figures = timer.result()
+    figures.update(stamps.result() if config.clock == "virtual" else {})
     figures.update(
         exit_code=result.exit_code,
         run_dir=str(result.run_dir),

@@ -241,3 +241,16 @@ def test_target_launcher_runs_the_target_command(tmp_path: Path,
     assert line[:2] == [sys.executable, str(tmp_path / "target_launcher.py")]
     shown = subprocess.run(line, capture_output=True, text=True, timeout=60, check=True)
     assert "dualarm-hil target" in shown.stdout and "--spin-us" in shown.stdout
+
+
+def test_path_stamps_split_the_tick_into_host_and_target_side() -> None:
+    from bench.runner import PathStamps
+
+    stamps = PathStamps()
+    for k in range(5):  # frames out at k ms, replies in 0.3 ms later
+        stamps.out_s[k] = k * 1e-3
+        stamps.in_s[k] = k * 1e-3 + 0.3e-3
+    figures = stamps.result()
+    assert figures["target_side_us_p50"] == pytest.approx(300.0)
+    assert figures["host_path_us_p50"] == pytest.approx(700.0)
+    assert PathStamps().result() == {"target_side_us_p50": None, "host_path_us_p50": None}
