@@ -45,11 +45,33 @@ def _run(out: Path, channel: str, *extra: str) -> tuple[int, dict[str, Any]]:
     return result.returncode, summary
 
 
-def _forged_ticks(out: Path) -> int:
+def _forged_tick_list(out: Path) -> list[int]:
     """Ticks whose applied command is the attacker's 0.777 A on every joint."""
     with (out / "telemetry.csv").open() as file:
-        return sum(all(abs(float(row[f"cmd_{j}"]) - FORGED_A) < 1e-6 for j in range(1, 9))
-                   for row in csv.DictReader(file))
+        return [int(row["tick"]) for row in csv.DictReader(file)
+                if all(abs(float(row[f"cmd_{j}"]) - FORGED_A) < 1e-6 for j in range(1, 9))]
+
+
+def _forged_ticks(out: Path) -> int:
+    return len(_forged_tick_list(out))
+
+
+def _genuine_command_heard_tick(out: Path, summary: dict[str, Any], from_tick: int) -> int:
+    """The period in which the host first received a COMMAND of the real target answering
+    a SYNC of ``from_tick`` or later (from bus.log: lock-step stamps are the run's start +
+    simulated time); the run's length if it never did."""
+    import can
+
+    from dualarm_hil.protocol import codec
+
+    start_s, period_s = summary["start_unix_s"], summary["period_s"]
+    for msg in can.LogReader(str(out / "bus.log")):
+        if msg.arbitration_id != codec.COMMAND_ID:
+            continue
+        frame = codec.decode_message(msg)
+        if frame.tick >= from_tick and any(abs(v - FORGED_A) > 1e-6 for v in frame.commands):
+            return int((msg.timestamp - start_s) / period_s + 1e-6)
+    return int(summary["ticks"])
 
 
 @contextmanager
@@ -82,9 +104,15 @@ def test_without_auth_every_attack_is_detected_and_fails_safe(attack: str,
     assert summary["safe_state"]["cause"] == "conflicting frames on the bus"
     assert integrity["conflicts"] > 0
     assert integrity["conflict_events"][0]["tick"] == summary["safe_state"]["tick"]
-    # A race may win the tick it answers first and the one already in flight when the
-    # conflict is seen (measured: 1 or 2 forged ticks in repeated runs), never more.
-    assert _forged_ticks(tmp_path / "run") <= 2
+    # A forged COMMAND acts in the ticks before the host hears the real target's answer to
+    # the same SYNCs (lock-step takes the first complete reply; the target's first replies
+    # come a few periods late, more when it starts cold on a busy machine), and in the one
+    # in flight when the conflict is seen: the real target's answer ends it.
+    forged = _forged_tick_list(tmp_path / "run")
+    if forged:
+        heard = _genuine_command_heard_tick(tmp_path / "run", summary, min(forged))
+        assert max(forged) <= heard + 1, (forged, heard)
+        assert summary["safe_state"]["tick"] <= heard + 1, (summary["safe_state"], heard)
 
 
 @pytest.mark.parametrize("attack", sorted(ATTACKS))
