@@ -521,12 +521,7 @@ class DualArmPlant:
     def rewind(self, snapshot: PlantSnapshot) -> None:
         """Put the plant back at ``snapshot`` (taken since the last reset or payload change):
         PyBullet's joints and everything the next step starts from, bit for bit."""
-        p.resetJointStatesMultiDof(
-            self.model.body_id, self.model.joint_indices,
-            snapshot.q_rad.reshape(N_JOINTS, 1).tolist(),
-            targetVelocities=snapshot.qd_rad_s.reshape(N_JOINTS, 1).tolist(),
-            physicsClientId=self._client,
-        )
+        self._set_joints(snapshot.q_rad, snapshot.qd_rad_s)
         self._commit(snapshot.q_rad, snapshot.qd_rad_s, snapshot.qdd_rad_s2, snapshot.time_s)
         self._state, self._dynamics_now = snapshot.state, snapshot.dynamics
 
@@ -548,13 +543,17 @@ class DualArmPlant:
         qd = v0 + (2.0 * h) * a_half
         off = qd_half - (v0 + h * a_half)
         if float(off @ off) <= VELOCITY_MATCH_RAD2_S2:
-            p.resetJointStatesMultiDof(
-                self.model.body_id, self.model.joint_indices, q.reshape(N_JOINTS, 1).tolist(),
-                targetVelocities=qd.reshape(N_JOINTS, 1).tolist(), physicsClientId=self._client,
-            )
+            self._set_joints(q, qd)
         else:  # a joint-limit constraint acted in the step: PyBullet's state stands
             qd = qd_half
         self._commit(q, qd, (qd - v0) / h, stop_s)
+
+    def _set_joints(self, q_rad: Vector, qd_rad_s: Vector) -> None:
+        """PyBullet's joint positions and velocities set to ``q_rad``, ``qd_rad_s``."""
+        p.resetJointStatesMultiDof(
+            self.model.body_id, self.model.joint_indices, q_rad.reshape(N_JOINTS, 1).tolist(),
+            targetVelocities=qd_rad_s.reshape(N_JOINTS, 1).tolist(), physicsClientId=self._client,
+        )
 
     def _acceleration(self, mass: Matrix, bias: Vector, torque: Vector, qd: Vector) -> Vector:
         """q̈ = (M + D_r)⁻¹(τ + τ_friction(q̇) − h): the exact rotor-inertia solve."""
