@@ -95,10 +95,9 @@ class PathStamps:
 
 
 def _median_us(values_s: list[float]) -> float | None:
-    if not values_s:
-        return None
-    ordered = sorted(values_s)
-    return ordered[len(ordered) // 2] * 1e6
+    from bench.report import median
+
+    return median(values_s) * 1e6 if values_s else None
 
 
 def child_pids() -> list[int]:
