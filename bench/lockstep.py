@@ -70,6 +70,7 @@ def aggregate(figures: list[dict[str, Any]], floor_us: float, period_s: float = 
         "target_cpu_us_per_tick": target_cpu,
         "host_path_us_p50": _median_of(figures, "host_path_us_p50"),
         "target_side_us_p50": _median_of(figures, "target_side_us_p50"),
+        "host_wait_work_us_p50": _median_of(figures, "host_wait_work_us_p50"),
         "exit_codes": [f["exit_code"] for f in figures],
         "late_commands": [f["summary"]["late_commands"] for f in figures],
         "memory_mib": {

@@ -215,6 +215,8 @@ def goal_rows(results: Mapping[str, Any]) -> list[Row]:
              "replies (µs)",
              f"{fmt(lock.get('host_path_us_p50', math.nan))} / "
              f"{fmt(lock.get('target_side_us_p50', math.nan))}", "", ""),
+            ("lock-step host's own work while it waits for the replies, median (µs)",
+             fmt(lock.get("host_wait_work_us_p50", math.nan)), "", ""),
             ("lock-step CPU per tick host / target, spin included (µs)",
              f"{fmt(lock['host_cpu_us_per_tick'])} / {fmt(lock['target_cpu_us_per_tick'])}",
              "", ""),

@@ -62,19 +62,21 @@ def proc_hwm_kib(pid: int) -> int | None:
 class PathStamps:
     """Lock-step critical path, from stamps per tick (``perf_counter``, ~0.2 µs a tick):
     when the period's frames are out (after ``Host.deliver_until``) and when its replies are
-    in (``Host._resolve_pair``). The host's path is replies(k) → frames(k+1) out; the
+    in (``Host._resolve_pair``), and how long the host's own work while it waits
+    (``Host.use_wait``) takes. The host's path is replies(k) → frames(k+1) out; the
     target's side is frames(k) out → replies(k) in (the target's work, the transport, and
     whatever the host does first)."""
 
     def __init__(self) -> None:
         self.out_s: dict[int, float] = {}
         self.in_s: dict[int, float] = {}
+        self.wait_work_s: list[float] = []
 
     def install(self) -> None:
         from dualarm_hil.host.hostloop import Host
 
         stamps = self
-        deliver, resolve = Host.deliver_until, Host._resolve_pair
+        deliver, resolve, use_wait = Host.deliver_until, Host._resolve_pair, Host.use_wait
 
         def deliver_until(host: Any, limit_s: float) -> None:
             deliver(host, limit_s)
@@ -84,14 +86,21 @@ class PathStamps:
             stamps.in_s.setdefault(host.tick, time.perf_counter())
             resolve(host, *args)
 
+        def timed_use_wait(host: Any, model: Any) -> None:
+            started = time.perf_counter()
+            use_wait(host, model)
+            stamps.wait_work_s.append(time.perf_counter() - started)
+
         Host.deliver_until = deliver_until  # type: ignore[method-assign]
+        Host.use_wait = timed_use_wait  # type: ignore[method-assign]
         Host._resolve_pair = resolve_pair  # type: ignore[method-assign]
 
     def result(self) -> dict[str, float | None]:
         """Medians in µs (None without paired ticks)."""
         target = [self.in_s[k] - self.out_s[k] for k in self.in_s if k in self.out_s]
         host = [self.out_s[k + 1] - self.in_s[k] for k in self.in_s if k + 1 in self.out_s]
-        return {"target_side_us_p50": _median_us(target), "host_path_us_p50": _median_us(host)}
+        return {"target_side_us_p50": _median_us(target), "host_path_us_p50": _median_us(host),
+                "host_wait_work_us_p50": _median_us(self.wait_work_s)}
 
 
 def _median_us(values_s: list[float]) -> float | None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager
@@ -49,6 +50,9 @@ WALL_SPIN_S = 0.4e-3
 WALL_IDLE_MIN_S = 0.3e-3
 #: The wall clock's host lost a period when it began it this share of a period late.
 HOST_LOST_SHARE = 0.5
+#: Frames already received that the wall clock takes right after COMMAND(k), without
+#: waiting: STATUS(k) and what a heartbeat or a fault may have put beside it.
+WALL_DRAIN_AFTER_COMMAND_FRAMES = 4
 #: Lost ticks remembered (the watchdog asks about the current one).
 LOST_TICKS_KEPT = 16
 #: Lock-step: host and target spin this long of each wait on uvcan before they block (the
@@ -314,7 +318,10 @@ class WallClock:
             host.deliver_until(self.now_s())
             due_s = host.next_downlink_due_s()
             if not record.missing and not (due_s is not None and due_s < period_end_s):
-                break  # COMMAND(k) is in: step the plant now, not at the window's end
+                # COMMAND(k) is in: step the plant now, not at the window's end; STATUS(k),
+                # queued with it, is taken now too (its stamp, this period's telemetry).
+                self._drain(host, tick, record, WALL_DRAIN_AFTER_COMMAND_FRAMES)
+                break
             left_s = window.remaining_s()
             if left_s is None:
                 self._drain(host, tick, record)  # behind schedule: take what is there
@@ -326,10 +333,13 @@ class WallClock:
             if msg is not None:
                 host.receive_measured(msg, self.now_s(), tick, record)
 
-    def _drain(self, host: Exchange, tick: int, record: TickRecord) -> None:
-        """Take every frame already received, without waiting."""
-        while (msg := host.bus.recv(0.0)) is not None:
+    def _drain(self, host: Exchange, tick: int, record: TickRecord,
+               max_frames: float = math.inf) -> None:
+        """Take the frames already received (up to ``max_frames``), without waiting."""
+        taken = 0
+        while taken < max_frames and (msg := host.bus.recv(0.0)) is not None:
             host.receive_measured(msg, self.now_s(), tick, record)
+            taken += 1
 
     def log_time(self, sim_time_s: float) -> float:
         return self._epoch0 + time.perf_counter()

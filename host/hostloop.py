@@ -467,6 +467,9 @@ class Host:
         frame = self._decode(verdict.message)
         if isinstance(frame, StatusFrame):
             self._note_status(frame)
+            self._last_cycles = frame.dsp_cycles
+            if frame.tick == tick:  # this period's STATUS: its cycles go into its row
+                record.dsp_cycles = frame.dsp_cycles
         elif isinstance(frame, CommandFrame):
             self._accept_command(frame, arrival_s, tick, record)
 

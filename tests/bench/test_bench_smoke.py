@@ -250,7 +250,10 @@ def test_path_stamps_split_the_tick_into_host_and_target_side() -> None:
     for k in range(5):  # frames out at k ms, replies in 0.3 ms later
         stamps.out_s[k] = k * 1e-3
         stamps.in_s[k] = k * 1e-3 + 0.3e-3
+        stamps.wait_work_s.append((1 + k % 2) * 0.1e-3)
     figures = stamps.result()
     assert figures["target_side_us_p50"] == pytest.approx(300.0)
     assert figures["host_path_us_p50"] == pytest.approx(700.0)
-    assert PathStamps().result() == {"target_side_us_p50": None, "host_path_us_p50": None}
+    assert figures["host_wait_work_us_p50"] == pytest.approx(100.0)  # 3 of 5 took 0.1 ms
+    assert PathStamps().result() == {"target_side_us_p50": None, "host_path_us_p50": None,
+                                     "host_wait_work_us_p50": None}

@@ -10,7 +10,13 @@ from dataclasses import dataclass, field
 import can
 import pytest
 
-from dualarm_hil.host.clocks import CLOCK_NAMES, VirtualClock, WallClock, make_clock
+from dualarm_hil.host.clocks import (
+    CLOCK_NAMES,
+    WALL_DRAIN_AFTER_COMMAND_FRAMES,
+    VirtualClock,
+    WallClock,
+    make_clock,
+)
 from dualarm_hil.host.hostloop import TickRecord
 from dualarm_hil.host.target_proc import Babbler
 from tests.host.fakes import FakeBus, timing
@@ -99,13 +105,17 @@ def test_virtual_clock_delivers_the_whole_period_before_the_replies() -> None:
 
 
 def test_wall_clock_stops_as_soon_as_the_command_is_in() -> None:
+    """Once COMMAND(k) is in, the frames already received beside it (STATUS(k)) are taken
+    without waiting, a bounded number of them: the clock does not wait for more."""
     exchange = FakeExchange()
-    exchange.bus.rx.extend(_frames(0x20, 0x21))
+    exchange.bus.rx.extend(_frames(0x20, 0x21, *[0x702] * 10))
     clock = WallClock(timing())
     clock.start()
     clock.collect_replies(exchange, 0, TickRecord())
-    assert [can_id for can_id, _ in exchange.measured] == [0x20]
-    assert len(exchange.bus.rx) == 1
+    taken = [can_id for can_id, _ in exchange.measured]
+    assert taken == [0x20, 0x21] + [0x702] * (WALL_DRAIN_AFTER_COMMAND_FRAMES - 1)
+    assert len(exchange.bus.rx) == 12 - len(taken)
+    assert exchange.bus.recv_timeouts[1:] == [0.0] * WALL_DRAIN_AFTER_COMMAND_FRAMES
 
 
 def test_wall_clock_waits_no_longer_than_the_next_due_host_frame() -> None:

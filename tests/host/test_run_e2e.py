@@ -18,8 +18,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from dualarm_hil.host.logformats import read_bus_log
 from dualarm_hil.host.rundir import SUMMARY_KEYS
 from dualarm_hil.host.telemetry import Telemetry
+from dualarm_hil.protocol import codec
+from dualarm_hil.protocol.frames import StatusFrame
 from tests.processes import alive, children
 
 pytestmark = pytest.mark.hil
@@ -149,6 +152,14 @@ def test_wall_clock_two_seconds(tmp_path: Path) -> None:
     rows = Telemetry(out / "telemetry.csv")
     latency = rows.column("latency_s")
     assert (latency[latency == latency] > 0).all()  # measured, positive where present
+    # Each row carries the DSP cycles of its own period's STATUS (taken with COMMAND(k)).
+    status_cycles = {frame.tick: frame.dsp_cycles for frame in map(
+        codec.decode_message, read_bus_log(out / "bus.log")) if isinstance(frame, StatusFrame)}
+    ticks, cycles = rows.column("tick").astype(int), rows.column("dsp_cycles").astype(int)
+    answered = [k for k in range(len(ticks)) if latency[k] == latency[k]
+                and ticks[k] in status_cycles]
+    matching = sum(cycles[k] == status_cycles[ticks[k]] for k in answered)
+    assert matching >= 0.95 * len(answered) > 0, (matching, len(answered))
 
 
 def test_bad_option_is_one_line_exit_2(tmp_path: Path) -> None:
