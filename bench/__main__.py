@@ -5,7 +5,7 @@ Parts and their budget on a 2-core machine (see BENCHMARKS.md):
 =========  =====================================================================  =======
 floor      (a) datagram round trip, (b) plant period, (c) law tick, (d) codec       ~5 s
 lockstep   5 × 10 s simulated of the default scenario + 3 s under cProfile       ~2.5 min
-wallclock  60 s at 1 kHz, 30 s at 2 kHz, 2 s with the default watchdog           ~2 min
+wallclock  stalls (2 × 10 s); 60 s at 1 kHz, 30 s at 2 kHz, 2 s, default watchdog   ~2.5 min
 budget     ``dualarm-hil budget --json`` (n = 2, 4, 8 at 1 ms)                      ~2 s
 scaling    plant/law per joint count; 1, 2, 4 scenarios at once (3 s each)         ~1 min
 accuracy   plant vs a fine reference (2 s closed loop, 3 schemes); arrival error   ~1 min
@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench import accuracy, campaign, floor, lockstep, scaling, wallclock
+from bench import accuracy, campaign, floor, lockstep, scaling, stalls, wallclock
 from bench.report import (
     BenchError,
     goal_rows,
@@ -88,7 +88,9 @@ def run_parts(parts: tuple[str, ...], workdir: Path, quick: bool) -> dict[str, A
                 results["lockstep"] = lockstep.run(workdir / "lockstep", floor_us, runs, duration)
             elif part == "wallclock":
                 rates = wallclock.QUICK_RATES if quick else wallclock.RATES
-                results["wallclock"] = wallclock.run(workdir / "wallclock", rates)
+                results["wallclock"] = wallclock.run(
+                    workdir / "wallclock", rates,
+                    stalls.QUICK_DURATION_S if quick else stalls.DURATION_S)
             elif part == "budget":
                 results["budget"] = budget()
             elif part == "scaling":

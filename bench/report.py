@@ -241,6 +241,7 @@ def goal_rows(results: Mapping[str, Any]) -> list[Row]:
         if memory:
             rows += [("peak RSS host / target (MiB)",
                       f"{fmt(memory['host'])} / {fmt(memory['target'])}", "", "")]
+    rows += _stall_rows((results.get("wallclock") or {}).get("machine_stalls"))
     for entry in (results.get("wallclock") or {}).get("runs", []):
         label = f"wall {entry['rate_hz']:g} Hz, {entry['duration_s']:g} s"
         if "error" in entry:
@@ -341,3 +342,23 @@ def profile_rows(top: Mapping[str, Any], ticks: int) -> list[str]:
         lines.append(f"{entry['own_share'] * 100:5.1f} %  {per_tick_us:7.1f} µs/tick  "
                      f"{entry['calls']:>8}  {entry['function']}")
     return lines
+
+
+def _stall_rows(machine: dict[str, Any] | None) -> list[tuple[str, str, str, str]]:
+    """The machine's own stalls (bench.stalls): one spinning process alone, two at once."""
+    if not machine:
+        return []
+    alone, pair = machine["alone"], machine["pair"]
+
+    def both(key: str) -> str:
+        return f"{fmt(alone[key])} / {fmt(pair[key])}"
+
+    label = (f"machine, a process that never blocks, {fmt(alone['duration_s'])} s, "
+             "alone / two at once")
+    return [
+        (f"{label}: longest stall (ms)", both("max_gap_ms"), "", ""),
+        (f"{label}: stalls >= {fmt(machine['watchdog_stall_ms'])} ms per minute",
+         both("watchdog_stalls_per_min"), "", ""),
+        (f"{label}: CPU time stolen by the hypervisor (ms per s)", both("steal_ms_per_s"), "",
+         ""),
+    ]

@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench import stalls
 from bench.lockstep import SCENARIO, channel
 from bench.report import (
     BenchError,
@@ -105,9 +106,12 @@ def default_watchdog(workdir: Path) -> dict[str, Any]:
             "safe_state": summary["safe_state"], "exit_reason": summary["exit_reason"]}
 
 
-def run(workdir: Path, rates: tuple[tuple[int, float], ...] = RATES) -> dict[str, Any]:
-    """The wall-clock part of the benchmark."""
+def run(workdir: Path, rates: tuple[tuple[int, float], ...] = RATES,
+        stall_duration_s: float = stalls.DURATION_S) -> dict[str, Any]:
+    """The wall-clock part of the benchmark: the machine's own stalls (:mod:`bench.stalls`),
+    then the runs."""
     started = time.perf_counter()
+    machine_stalls = stalls.run(stall_duration_s)
     runs = [one_run(workdir, rate, duration, data_bitrate_for(1.0 / rate))
             for rate, duration in rates]
     try:
@@ -115,4 +119,4 @@ def run(workdir: Path, rates: tuple[tuple[int, float], ...] = RATES) -> dict[str
     except BenchError as error:
         watchdog = {"error": str(error)}
     return {"runs": runs, "default_watchdog": watchdog, "watchdog_periods": WATCHDOG_MAX_PERIODS,
-            "elapsed_s": round(time.perf_counter() - started, 1)}
+            "machine_stalls": machine_stalls, "elapsed_s": round(time.perf_counter() - started, 1)}
