@@ -743,20 +743,22 @@ class UserspaceVcanBus(can.BusABC):
 
     def _spin_then_wait(self, timeout: float | None) -> bytes | None:
         """Spin up to the spin budget, then block for the rest of ``timeout``. The budget
-        adapts: a spin that ends without a frame halves the next one (down to
-        :data:`SPIN_FLOOR_S`: the peer is not running, a busy machine), one that gets a
-        frame doubles it back up to ``spin_s``."""
+        adapts between :data:`SPIN_FLOOR_S` and ``spin_s``: a wait whose frame came within
+        ``spin_s`` doubles the next spin (taken spinning, or just after a spin that was too
+        short: without that a budget once at the floor would stay there), one that got
+        nothing within ``spin_s`` halves it (the peer is not running, a busy machine)."""
         if self.spin_s <= 0.0:
             return self._wait_and_read(timeout)
         spin_s = self._spin_now_s = min(max(self._spin_now_s, SPIN_FLOOR_S), self.spin_s)
         if timeout is not None and timeout <= spin_s:
             return self._spin(timeout)
+        started_s = time.perf_counter()
         datagram = self._spin(spin_s)
-        if datagram is not None:
-            self._spin_now_s = 2.0 * spin_s
-            return datagram
-        self._spin_now_s = 0.5 * spin_s
-        return self._wait_and_read(None if timeout is None else timeout - spin_s)
+        if datagram is None:
+            datagram = self._wait_and_read(None if timeout is None else timeout - spin_s)
+        soon = datagram is not None and time.perf_counter() - started_s <= self.spin_s
+        self._spin_now_s = 2.0 * spin_s if soon else 0.5 * spin_s
+        return datagram
 
     def _spin(self, timeout: float | None) -> bytes | None:
         """Try the socket until a datagram is there or the time is up, yielding the core

@@ -294,6 +294,25 @@ def test_spin_budget_then_blocks_for_the_rest_of_the_timeout(
     assert msg is not None and msg.arbitration_id == 0x123
 
 
+def test_spin_budget_grows_back_from_the_floor(
+        make_bus: BusFactory, monkeypatch: pytest.MonkeyPatch, two_cores: None) -> None:
+    """Waits with nothing shrink the spin to its floor; frames that then come within the
+    full budget, just after each too-short spin, grow it back until they are taken while
+    spinning (a budget at the floor used to stay there: every spin ended empty)."""
+    sender, receiver = make_bus(), make_bus(spin_us=20_000)
+    for _ in range(12):  # 20 ms halved 12 times: at the floor (20 µs)
+        assert receiver.recv(0.03) is None
+    waits = SelectCounter(monkeypatch)
+    blocked_per_round = []
+    for _ in range(14):  # 20 µs doubled 7 times passes 2 ms
+        before = waits.calls
+        threading.Timer(0.002, sender.send, (FRAMES["classic-std"],)).start()
+        assert receiver.recv(1.0) is not None
+        blocked_per_round.append(waits.calls - before)
+    assert blocked_per_round[0] >= 1  # at first the spin is too short and the wait blocks
+    assert blocked_per_round[-3:] == [0, 0, 0], blocked_per_round  # then taken spinning
+
+
 def test_set_spin_sets_uvcan_and_leaves_other_buses(make_bus: BusFactory,
                                                      two_cores: None) -> None:
     bus = make_bus()
