@@ -421,6 +421,7 @@ class Host:
         self.plant.prepare_step()
         if not self.watchdog.tripped:
             self._speculate(model)
+            self.plant.prepare_step()  # M and h where the next segment starts, if it is kept
         next_t_s = (self.tick + 1) * self.period_s
         self._next_sample = (next_t_s, self.trajectory.sample(next_t_s))
         if self.telemetry is not None:
