@@ -5,7 +5,7 @@ Parts and their budget on a 2-core machine (see BENCHMARKS.md):
 =========  =====================================================================  =======
 floor      (a) datagram round trip, (b) plant period, (c) law tick, (d) codec       ~5 s
 lockstep   5 × 10 s simulated of the default scenario + 3 s under cProfile       ~2.5 min
-wallclock  stalls (2 × 10 s); 60 s at 1 kHz, 30 s at 2 kHz, 2 s, default watchdog   ~2.5 min
+wallclock  stalls (3 × 10 s); 60 s at 1 kHz, 30 s at 2 kHz, 2 s, default watchdog   ~2.5 min
 budget     ``dualarm-hil budget --json`` (n = 2, 4, 8 at 1 ms)                      ~2 s
 scaling    plant/law per joint count; 1, 2, 4 scenarios at once (3 s each)         ~1 min
 accuracy   plant vs a fine reference (2 s closed loop, 3 schemes); arrival error   ~1 min

@@ -361,4 +361,20 @@ def _stall_rows(machine: dict[str, Any] | None) -> list[tuple[str, str, str, str
          both("watchdog_stalls_per_min"), "", ""),
         (f"{label}: CPU time stolen by the hypervisor (ms per s)", both("steal_ms_per_s"), "",
          ""),
+        *_sleeper_rows(machine.get("sleeper"), machine["watchdog_stall_ms"]),
+    ]
+
+
+def _sleeper_rows(sleeper: dict[str, Any] | None,
+                  stall_ms: float) -> list[tuple[str, str, str, str]]:
+    if not sleeper:
+        return []
+    late = sleeper["late_us"]
+    label = (f"machine, a process that sleeps {fmt(sleeper['sleep_ms'])} ms between bursts of "
+             f"work, {fmt(sleeper['duration_s'])} s")
+    return [
+        (f"{label}: wake-up late p50/p99/p99.9/max (µs)",
+         "/".join(fmt(late[k]) for k in ("p50", "p99", "p99_9", "max")), "", ""),
+        (f"{label}: wake-ups >= {fmt(stall_ms)} ms late per minute",
+         fmt(sleeper["watchdog_stalls_per_min"]), "", ""),
     ]
