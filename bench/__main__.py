@@ -167,7 +167,9 @@ def markdown(results: dict[str, Any]) -> str:
     lines = [
         BEGIN,
         f"Latest run: {results['started']}, {results['elapsed_s']:.0f} s"
-        + (" (--quick: smoke run, not a measurement)" if results["quick"] else ""),
+        + (" (--quick: smoke run, not a measurement)" if results["quick"] else "")
+        + "".join(f"; {part} re-run alone at {started}"
+                  for part, started in results.get("updated_parts", {}).items()),
         f"Machine: {info['cores']} cores ({info['cpu_model']}), Python {info['python']}, "
         f"load average at start {info['load_average'][0]:.2f}; "
         + ", ".join(f"{k} {v}" for k, v in info["packages"].items()),

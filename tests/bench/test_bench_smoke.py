@@ -188,7 +188,10 @@ def test_benchmarks_markdown_replaces_only_the_generated_block(tmp_path: Path) -
     text = path.read_text()
     assert "hand-written" in text and "after" in text and "old table" not in text
     assert "3393, 17.0 %" in text and "MISSED" in text
+    assert "re-run alone" not in text
     json.dumps(results)  # the results stay serialisable
+    results["updated_parts"] = {"wallclock": "later"}  # a partial run says which part is newer
+    assert "; wallclock re-run alone at later" in markdown(results).splitlines()[1]
 
 
 def test_campaign_rows_split_the_overhead_per_task() -> None:
