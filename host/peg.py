@@ -332,6 +332,8 @@ def peg_urdf(urdf: str, g: PegGeometry, arm_name: str = "left") -> str:
 class PegRobotModel(RobotModel):
     """The robot with the peg in its left hand, the fixture and the table."""
 
+    touches_world = True
+
     def __init__(self, geometry: PegGeometry, contact: ContactParameters,
                  fixture_top_m: Vector, config: PlantConfig) -> None:
         self.geometry, self.contact, self.fixture_top_m = geometry, contact, fixture_top_m

@@ -63,7 +63,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import cast
+from typing import ClassVar, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -285,6 +285,8 @@ class RobotModel:
         path.unlink()
         self._index_joints()
         self.load_extras()
+        if not self.touches_world:
+            self._skip_collision_detection()
 
     def urdf(self) -> str:
         """The robot's URDF text (a world with tools overrides it, host.peg)."""
@@ -296,6 +298,16 @@ class RobotModel:
 
     def load_extras(self) -> None:
         """Bodies beside the robot, after every (re)load: none here (host.peg adds some)."""
+
+    #: Bodies the robot can touch are in the world (host.peg); else its links take part in
+    #: no collision detection: self-collision is off and there is nothing else, so only
+    #: PyBullet's broadphase work goes (~3 µs of a ~10 µs step; the steps are bit-identical).
+    touches_world: ClassVar[bool] = False
+
+    def _skip_collision_detection(self) -> None:
+        client = self.client_id
+        for link in range(-1, p.getNumJoints(self.body_id, physicsClientId=client)):
+            p.setCollisionFilterGroupMask(self.body_id, link, 0, 0, physicsClientId=client)
 
     def _index_joints(self) -> None:
         names = {}

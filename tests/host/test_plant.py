@@ -261,6 +261,43 @@ def test_same_seed_gives_bit_identical_trajectories(plant: DualArmPlant) -> None
     assert np.abs(first[-1, 1:9] - first[0, 1:9]).max() > 1e-3  # it did move
 
 
+class _DetectingModel(RobotModel):
+    touches_world = True  # collision detection kept, as in a world with things to touch
+
+
+class _DetectingPlant(DualArmPlant):
+    def _make_model(self) -> RobotModel:
+        return _DetectingModel(self.config.uncertainty_factor, self.config.payload_kg,
+                               self.config.gravity, self.config.gui)
+
+
+def _touches(model: RobotModel, joint: int) -> bool:
+    """Does a sphere put at ``joint``'s link touch the robot?"""
+    client = model.client_id
+    link_m = p.getLinkState(model.body_id, model.joint_indices[joint], physicsClientId=client)[0]
+    shape = p.createCollisionShape(p.GEOM_SPHERE, radius=0.05, physicsClientId=client)
+    sphere = p.createMultiBody(0.0, shape, basePosition=link_m, physicsClientId=client)
+    try:
+        p.performCollisionDetection(physicsClientId=client)
+        return bool(p.getContactPoints(sphere, model.body_id, physicsClientId=client))
+    finally:
+        p.removeBody(sphere, physicsClientId=client)
+
+
+def test_the_robot_alone_skips_collision_detection_bit_identically(plant: DualArmPlant) -> None:
+    """With nothing to touch, the robot's links are left out of collision detection; its
+    steps, a payload change and a joint limit's stop included, are bit-identical to those of
+    a world that detects collisions."""
+    with _DetectingPlant() as detecting:
+        assert np.array_equal(_trajectory(plant, seed=5), _trajectory(detecting, seed=5))
+        for world in (plant, detecting):
+            world.reset(q0_rad=NEUTRAL)
+        falls = [np.array([w.step(np.zeros(N_JOINTS)).q_rad for _ in range(2000)])
+                 for w in (plant, detecting)]  # into the q2 limit, as the test above
+        assert np.array_equal(*falls) and falls[0][:, 1].max() > joint_limits_rad(1)[1] - 0.05
+        assert _touches(detecting.model, 2) and not _touches(plant.model, 2)
+
+
 def test_plants_in_one_process_are_independent() -> None:
     with DualArmPlant() as falling, DualArmPlant(PlantConfig(gravity=False)) as floating:
         assert falling.model.client_id != floating.model.client_id
