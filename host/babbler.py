@@ -2,7 +2,10 @@
 
 ``python -m host.babbler --bus uvcan:vcan0 --rate 8000 --id 0x001 --len 64`` sends until
 it is terminated; the frames carry a counter and are no frame of the DBC, so both the
-host and the target count them as unknown.
+host and the target count them as unknown. With ``--on-go`` it opens the bus, prints
+:data:`READY_LINE` and waits for a line on its stdin before it starts (a run starts its
+babblers before the loop, so that each floods the bus from its window's start, not a
+process start-up later; EOF instead of the line: it exits without sending).
 """
 
 from __future__ import annotations
@@ -10,11 +13,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import signal
+import sys
 import time
 
 import can
 
 from dualarm_hil.protocol.bus import open_bus
+
+READY_LINE = "babbler ready"
 
 
 def babble(bus: can.BusABC, rate_hz: float, can_id: int, length: int,
@@ -44,6 +50,8 @@ def main() -> None:
     parser.add_argument("--rate", type=float, required=True)
     parser.add_argument("--id", type=lambda text: int(text, 0), default=0x001)
     parser.add_argument("--len", type=int, default=64)
+    parser.add_argument("--on-go", action="store_true",
+                        help="open the bus, say ready, start on a line from stdin")
     args = parser.parse_args()
     stop = [False]
 
@@ -54,6 +62,10 @@ def main() -> None:
     signal.signal(signal.SIGINT, finish)
     bus = open_bus(args.bus)
     try:
+        if args.on_go:
+            print(READY_LINE, flush=True)
+            if not sys.stdin.readline():
+                return
         babble(bus, args.rate, args.id, args.len, stop)
     finally:
         bus.shutdown()

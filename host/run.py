@@ -136,6 +136,8 @@ def build_host(config: RunConfig, bus: Any, clock: Clock, run_dir: Path,
     )
     faults = FaultLayer(FaultInjector(config.faults, seed=config.seed),
                         target=target, babbler=babbler)
+    if babbler is not None:  # each babbler's process up and waiting before the loop
+        babbler.prepare([fault for fault in config.faults if isinstance(fault, Babble)])
     recorder = Recorder(TelemetryWriter(run_dir / "telemetry.csv",
                                          hold_back_rows=LATE_HORIZON_PERIODS + 1),
                         open_bus_log(run_dir, config.bus_log, channel, config.start_unix_s))
@@ -375,7 +377,6 @@ def _finish(config: RunConfig, host: Host | None, target: ManagedTarget | None,
     """Stop the target, close the logs, write the final summary (and plots); the summary."""
     try:
         if babbler is not None:
-            babbler.stop_all()
             babbler.stop_all()
     finally:
         target_code = target.stop() if target is not None else None

@@ -6,8 +6,10 @@ host is killed with SIGKILL and cannot clean up: no orphan is left behind.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -143,26 +145,75 @@ class ManagedTarget:
 
 
 class Babbler:
-    """Starts and stops babbling-node processes (the wall clock's babble fault)."""
+    """Starts and stops babbling-node processes (the wall clock's babble fault).
 
-    def __init__(self, bus_spec: str) -> None:
+    :meth:`prepare` starts a run's babblers before its loop, each with its bus open and
+    waiting (``host.babbler --on-go``), so that a fault's start only tells it to go: the
+    flood begins at the window's start, not a Python start-up later (which took up to
+    ~1.5 s of a 1.7 s window on a loaded 2-core machine). A fault that was not prepared, or
+    whose babbler did not get ready, starts its process at the window's start.
+    """
+
+    def __init__(self, bus_spec: str, ready_timeout_s: float = 30.0) -> None:
         self.bus_spec = bus_spec
+        self.ready_timeout_s = ready_timeout_s
         self.processes: dict[str, subprocess.Popen[bytes]] = {}
+        self._waiting: dict[str, subprocess.Popen[bytes]] = {}
+
+    def prepare(self, faults: Sequence[Babble]) -> None:
+        """Start a waiting babbler for each fault; return once all are ready (or timed out)."""
+        for fault in faults:
+            self._waiting[fault.spec] = self._spawn(fault, ["--on-go"], subprocess.PIPE)
+        deadline = time.monotonic() + self.ready_timeout_s
+        for spec, process in list(self._waiting.items()):
+            if not _ready_line(process, deadline):
+                stop_target(self._waiting.pop(spec))
+
+    @property
+    def prepared(self) -> tuple[str, ...]:
+        """Specs of the faults whose babbler is up and waiting for its window."""
+        return tuple(self._waiting)
 
     def __call__(self, fault: Babble, start: bool) -> None:
         if start:
-            self.processes[fault.spec] = subprocess.Popen(
-                [sys.executable, "-m", "dualarm_hil.host.babbler", "--bus", self.bus_spec,
-                 "--rate", repr(fault.rate_hz), "--id", str(fault.can_id),
-                 "--len", str(fault.length)],
-                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
-            )
+            waiting = self._waiting.pop(fault.spec, None)
+            self.processes[fault.spec] = (self._spawn(fault, [], subprocess.DEVNULL)
+                                          if waiting is None else _go(waiting))
         elif fault.spec in self.processes:
             stop_target(self.processes.pop(fault.spec))
 
+    def _spawn(self, fault: Babble, extra: list[str], pipes: int) -> subprocess.Popen[bytes]:
+        return subprocess.Popen(
+            [sys.executable, "-m", "dualarm_hil.host.babbler", "--bus", self.bus_spec,
+             "--rate", repr(fault.rate_hz), "--id", str(fault.can_id),
+             "--len", str(fault.length), *extra],
+            stdin=pipes, stdout=pipes, stderr=subprocess.DEVNULL,
+            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+        )
+
     def stop_all(self) -> None:
-        """Stop every babbler still running."""
-        for process in self.processes.values():
+        """Stop every babbler, running or still waiting."""
+        for process in [*self.processes.values(), *self._waiting.values()]:
             stop_target(process)
         self.processes.clear()
+        self._waiting.clear()
+
+
+def _ready_line(process: subprocess.Popen[bytes], deadline: float) -> bool:
+    """Wait (until ``deadline``, monotonic s) for a waiting babbler's ready line."""
+    from dualarm_hil.host.babbler import READY_LINE
+
+    assert process.stdout is not None
+    left_s = deadline - time.monotonic()
+    if left_s <= 0 or not select.select([process.stdout], [], [], left_s)[0]:
+        return False
+    return process.stdout.readline().decode(errors="replace").strip() == READY_LINE
+
+
+def _go(process: subprocess.Popen[bytes]) -> subprocess.Popen[bytes]:
+    """Tell a waiting babbler to start; it reads nothing more."""
+    assert process.stdin is not None
+    with contextlib.suppress(OSError):  # it died meanwhile: the run goes on without it
+        process.stdin.write(b"go\n")
+        process.stdin.close()
+    return process

@@ -268,8 +268,9 @@ def test_faults_act_on_the_wall_clock(runner: HilRunner, spec: str) -> None:
         assert summary["fault_counts"]["drop_dropped"] > 100
         assert target["missing"] > 0 and summary["missing_commands"] > 0
     elif kind == "babble":
-        # the babbling process needs up to ~1.5 s to start on a loaded 2-core machine
-        # (measured: 108 of its frames reached the target in a 1.4 s window there)
+        # its process is started and waiting before the loop (host.target_proc.Babbler),
+        # so it floods from 0.2 s: 2000 frames/s for 1.7 s, of which a loaded machine may
+        # lose many in the queues; before that, its start-up took up to ~1.5 s of the window
         assert target["unknown"] > 50 and host["unknown"] > 50
     else:  # a frozen target answers nothing in time while it is stopped (what it answers
         # after SIGCONT, from the frames the bus kept, comes late: host.outcomes)
