@@ -55,17 +55,22 @@ def main() -> None:
     args = parser.parse_args()
     stop = [False]
 
+    def leave(signum: int, frame: object) -> None:
+        raise SystemExit(0)  # out of the blocking wait for "go", the bus closed on the way
+
     def finish(signum: int, frame: object) -> None:
         stop[0] = True
 
-    signal.signal(signal.SIGTERM, finish)
-    signal.signal(signal.SIGINT, finish)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, leave)
     bus = open_bus(args.bus)
     try:
         if args.on_go:
             print(READY_LINE, flush=True)
             if not sys.stdin.readline():
                 return
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, finish)
         babble(bus, args.rate, args.id, args.len, stop)
     finally:
         bus.shutdown()

@@ -163,7 +163,8 @@ class Babbler:
     def prepare(self, faults: Sequence[Babble]) -> None:
         """Start a waiting babbler for each fault; return once all are ready (or timed out)."""
         for fault in faults:
-            self._waiting[fault.spec] = self._spawn(fault, ["--on-go"], subprocess.PIPE)
+            if fault.spec not in self._waiting:  # the same fault twice: one process
+                self._waiting[fault.spec] = self._spawn(fault, ["--on-go"], subprocess.PIPE)
         deadline = time.monotonic() + self.ready_timeout_s
         for spec, process in list(self._waiting.items()):
             if not _ready_line(process, deadline):
@@ -191,12 +192,13 @@ class Babbler:
             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
         )
 
-    def stop_all(self) -> None:
-        """Stop every babbler, running or still waiting."""
-        for process in [*self.processes.values(), *self._waiting.values()]:
-            stop_target(process)
+    def stop_all(self) -> list[int | None]:
+        """Stop every babbler, running or still waiting; their exit codes (negative: killed)."""
+        codes = [stop_target(process)
+                 for process in [*self.processes.values(), *self._waiting.values()]]
         self.processes.clear()
         self._waiting.clear()
+        return codes
 
 
 def _ready_line(process: subprocess.Popen[bytes], deadline: float) -> bool:

@@ -81,3 +81,11 @@ def test_a_babbler_that_is_not_ready_in_time_starts_at_its_window(
     finally:
         babbler.stop_all()
     assert babbler.processes == {}
+
+
+def test_a_waiting_babbler_stops_at_once(channel: str) -> None:
+    """A babbler whose window never came (the run ended first) leaves on SIGTERM while it
+    waits, without the SIGKILL after stop_target's grace period."""
+    babbler = Babbler(f"uvcan:{channel}")
+    babbler.prepare([_babble_fault()])
+    assert babbler.prepared and babbler.stop_all() == [0]  # its own exit, not -SIGKILL
