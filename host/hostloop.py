@@ -471,6 +471,8 @@ class Host:
             self._last_cycles = frame.dsp_cycles
             if frame.tick == tick:  # this period's STATUS: its cycles go into its row
                 record.dsp_cycles = frame.dsp_cycles
+            elif self.telemetry is not None:  # an earlier period's, late: into that row
+                self.telemetry.amend_cycles(frame.tick, frame.dsp_cycles)
         elif isinstance(frame, CommandFrame):
             self._accept_command(frame, arrival_s, tick, record)
 

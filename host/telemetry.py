@@ -91,14 +91,30 @@ class TelemetryWriter:
     def amend(self, tick: int, latency_s: float, late: int, missing: int) -> bool:
         """Set latency, late and missing of the row of ``tick`` if it is still held (the
         last ``hold_back_rows`` rows always are); False if it is gone or unknown."""
-        if not self._buffered:
-            return False
-        index = tick - int(self._ints[0, 0])
-        if not 0 <= index < self._buffered or self._ints[index, 0] != tick:
+        index = self._held_index(tick)
+        if index is None:
             return False
         self._floats[index, -1] = latency_s
         self._ints[index, 1], self._ints[index, 2] = late, missing
         return True
+
+    def amend_cycles(self, tick: int, dsp_cycles: int) -> bool:
+        """Set the DSP cycles of the row of ``tick`` if it is still held (its STATUS came
+        late); False if it is gone or unknown."""
+        index = self._held_index(tick)
+        if index is None:
+            return False
+        self._ints[index, SCALARS_AFTER.index("dsp_cycles")] = dsp_cycles
+        return True
+
+    def _held_index(self, tick: int) -> int | None:
+        """Where the row of ``tick`` is in the buffer (None: written or unknown)."""
+        if not self._buffered:
+            return None
+        index = tick - int(self._ints[0, 0])
+        if not 0 <= index < self._buffered or self._ints[index, 0] != tick:
+            return None
+        return index
 
     def flush(self) -> None:
         """Format every buffered row and write it to disk."""

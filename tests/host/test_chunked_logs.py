@@ -94,14 +94,16 @@ def test_held_back_rows_are_amended_and_written_in_order(tmp_path: Path) -> None
     writer = TelemetryWriter(path, flush_every=4, hold_back_rows=5)
     for row in rows:
         tick = row[0]
-        if tick >= 5:  # in period `tick`, COMMAND(tick - 5) arrives late (the host's order)
+        if tick >= 5:  # in period `tick`, COMMAND(tick - 5) and its STATUS arrive late
             assert writer.amend(tick - 5, 1.5e-3, 1, 0)
+            assert writer.amend_cycles(tick - 5, 4000 + tick)
         writer.write(*row)
     assert not writer.amend(0, 1.5e-3, 1, 0)  # long written
+    assert not writer.amend_cycles(0, 1)
     assert not writer.amend(ROWS + 3, 1.5e-3, 1, 0)  # no such row
     writer.close()
-    expected = [(tick, t_s, per_joint, [1.5e-3, 1, 0, *scalars[3:]] if tick < ROWS - 5
-                 else scalars) for tick, t_s, per_joint, scalars in rows]
+    expected = [(tick, t_s, per_joint, [1.5e-3, 1, 0, 4005 + tick, *scalars[4:]]
+                 if tick < ROWS - 5 else scalars) for tick, t_s, per_joint, scalars in rows]
     assert path.read_bytes().split(b"\r\n", 1)[1] == _csv_reference(expected)
 
 

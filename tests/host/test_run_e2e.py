@@ -152,14 +152,15 @@ def test_wall_clock_two_seconds(tmp_path: Path) -> None:
     rows = Telemetry(out / "telemetry.csv")
     latency = rows.column("latency_s")
     assert (latency[latency == latency] > 0).all()  # measured, positive where present
-    # Each row carries the DSP cycles of its own period's STATUS (taken with COMMAND(k)).
+    # Each answered row carries the DSP cycles of its own period's STATUS: taken with
+    # COMMAND(k), or amended into the row when both came late.
     status_cycles = {frame.tick: frame.dsp_cycles for frame in map(
         codec.decode_message, read_bus_log(out / "bus.log")) if isinstance(frame, StatusFrame)}
     ticks, cycles = rows.column("tick").astype(int), rows.column("dsp_cycles").astype(int)
     answered = [k for k in range(len(ticks)) if latency[k] == latency[k]
                 and ticks[k] in status_cycles]
     matching = sum(cycles[k] == status_cycles[ticks[k]] for k in answered)
-    assert matching >= 0.95 * len(answered) > 0, (matching, len(answered))
+    assert matching >= 0.99 * len(answered) > 0, (matching, len(answered))
 
 
 def test_bad_option_is_one_line_exit_2(tmp_path: Path) -> None:
