@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import select
 import signal
 import sys
 import time
@@ -21,11 +22,14 @@ import can
 from dualarm_hil.protocol.bus import open_bus
 
 READY_LINE = "babbler ready"
+#: While it waits for "go", the babbler reads the bus at least this often (s).
+GO_POLL_S = 0.01
 
 
 def babble(bus: can.BusABC, rate_hz: float, can_id: int, length: int,
            stop: list[bool]) -> int:
-    """Send frames at ``rate_hz`` on a drift-free schedule until ``stop[0]``; the count."""
+    """Send frames at ``rate_hz`` on a drift-free schedule until ``stop[0]``; the count.
+    What others send is read and dropped, as a CAN controller does."""
     period_s = 1.0 / rate_hz
     start = time.perf_counter()
     sent = 0
@@ -40,7 +44,29 @@ def babble(bus: can.BusABC, rate_hz: float, can_id: int, length: int,
         with contextlib.suppress(can.CanError):
             bus.send(msg)
         sent += 1
+        drain(bus)
     return sent
+
+
+def drain(bus: can.BusABC) -> None:
+    """Read and drop every frame waiting (on uvcan a peer that never reads would make each
+    sender queue frames for it)."""
+    with contextlib.suppress(can.CanError):
+        while bus.recv(0.0) is not None:
+            pass
+
+
+def wait_for_go(bus: can.BusABC) -> bool:
+    """Wait for a line on stdin, reading the bus meanwhile; False at EOF."""
+    try:
+        watched = [sys.stdin, bus.fileno()]
+    except NotImplementedError:  # a bus without a file descriptor: look every 10 ms
+        watched = [sys.stdin]
+    while True:
+        readable = select.select(watched, [], [], GO_POLL_S)[0]
+        drain(bus)
+        if sys.stdin in readable:
+            return bool(sys.stdin.readline())
 
 
 def main() -> None:
@@ -67,7 +93,7 @@ def main() -> None:
     try:
         if args.on_go:
             print(READY_LINE, flush=True)
-            if not sys.stdin.readline():
+            if not wait_for_go(bus):
                 return
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, finish)

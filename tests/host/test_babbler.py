@@ -89,3 +89,22 @@ def test_a_waiting_babbler_stops_at_once(channel: str) -> None:
     babbler = Babbler(f"uvcan:{channel}")
     babbler.prepare([_babble_fault()])
     assert babbler.prepared and babbler.stop_all() == [0]  # its own exit, not -SIGKILL
+
+
+def test_a_waiting_babbler_reads_what_others_send(channel: str) -> None:
+    """Waiting for its window, the babbler still takes the bus's frames in (as a CAN
+    controller does): a sender on uvcan queues nothing for it."""
+    babbler = Babbler(f"uvcan:{channel}")
+    sender = open_bus(f"uvcan:{channel}")
+    try:
+        babbler.prepare([_babble_fault()])
+        for k in range(300):  # 30x what a unix datagram queue holds
+            sender.send(can.Message(arbitration_id=0x10, data=k.to_bytes(2, "little"),
+                                    is_extended_id=False))
+            time.sleep(0.0005)
+        time.sleep(0.05)
+        sender.recv(0.0)  # a receive also flushes what the sender queued
+        assert sender.tx_queued_frames == 0 and sender.tx_dropped_full == 0
+    finally:
+        babbler.stop_all()
+        sender.shutdown()
