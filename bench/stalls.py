@@ -10,9 +10,9 @@ took from the VM (``steal`` of ``/proc/stat``) is read around each phase.
 A process that blocks between periods pays the other price: a sleeper (blocks 0.6 ms, works
 0.3 ms, in a loop) records how late each ``time.sleep`` returns.
 
-On the development VMs a lone spinner sees no gap above ~1 ms, two see gaps of 2-9 ms
-about once a second each, with steal time accounting for them; a lone sleeper wakes ~90 µs
-late at the median and 3-4 ms late a few times in 10 s. A target that stalls 3 ms misses 3
+On the development VMs a lone spinner sees no gap of 2.5 ms (at most ~1-2 ms), two see gaps
+of 2-9 ms about once a second each, with steal time accounting for them; a lone sleeper wakes
+~90 µs late at the median and up to 1.5-3.2 ms late in 10 s. A target that stalls 3 ms misses 3
 periods at 1 kHz, which is all the scenario's watchdog allows, whether it spins or sleeps.
 
 Run as ``python -m bench.stalls --spin|--wake SECONDS``: one spinner or sleeper ("spinning" on
@@ -112,14 +112,11 @@ def phase(count: int, duration_s: float) -> dict[str, Any]:
 
 def sleeper(duration_s: float) -> dict[str, Any]:
     """One process that sleeps between short bursts of work: its wake-up lateness."""
-    lateness = sorted(_children("--wake", 1, duration_s)[0])
+    from bench.report import summarize
 
-    def quantile_us(q: float) -> float:
-        return lateness[min(len(lateness) - 1, int(q * len(lateness)))] * 1e6
-
+    lateness = _children("--wake", 1, duration_s)[0]
     return {"duration_s": duration_s, "sleep_ms": SLEEP_S * 1e3, "wakes": len(lateness),
-            "late_us": {"p50": quantile_us(0.5), "p99": quantile_us(0.99),
-                        "p99_9": quantile_us(0.999), "max": lateness[-1] * 1e6},
+            "late_us": summarize(lateness, 1e6),
             "watchdog_stalls_per_min": sum(x >= WATCHDOG_STALL_S for x in lateness)
             / (duration_s / 60.0)}
 
