@@ -24,14 +24,20 @@ Two ways to advance (both solve the rotor term exactly at every evaluation):
   the plant tests and the fixed-grid scheme of :mod:`host.plant_accuracy` use it.
 * ``advance_to(t_end, τ)``: the event-driven segments of the host loop. A period is cut
   at the arrival of each command (t_k → arrival → t_{k+1}) and each segment is one Heun
-  step (explicit trapezoid: q̈ at the start and at the Euler-predicted end, averaged).
-  PyBullet does the step: driven at half the mean acceleration, its v ← v + h·a,
-  q ← q + h·v lands exactly on Heun's position, and the velocity is then set to Heun's
+  step (explicit trapezoid: q̈ at the start and at the Euler-predicted end, averaged;
+  M and h from PyBullet at both). Away from the joint limits the plant updates q and q̇
+  itself: PyBullet's step would add nothing (its limit constraint acts only in a step
+  that would pass a limit; this body touches nothing), and PyBullet's joints are set to
+  the plant's state only before PyBullet steps next. A step that starts or ends within
+  ``FREE_LIMIT_MARGIN_RAD`` of a limit, or any step of a world with contacts (host.peg),
+  is PyBullet's: driven at half the mean acceleration, its v ← v + h·a, q ← q + h·v
+  lands exactly on Heun's position, and the velocity is then set to Heun's
   (``resetJointStatesMultiDof``); when a joint-limit constraint acted inside the step
-  PyBullet's own state stands. Measured (``host.plant_accuracy``, adaptive law, 4 kg,
-  +6 %, command arriving 0.83 ms into each period, 2 s) against a reference of ≥ 40
-  Heun steps per period cut at the exact arrival: 4 fixed Euler sub-steps err
-  7.4e-5 rad max, the two Heun segments 4.8e-6 rad.
+  PyBullet's own state stands. Both give the same states to rounding (≤ 4e-16 rad over
+  2 s; ``test_free_steps_match_pybullets_own_step``). Measured (``host.plant_accuracy``,
+  adaptive law, 4 kg, +6 %, command arriving 0.83 ms into each period, 2 s) against a
+  reference of ≥ 40 Heun steps per period cut at the exact arrival: 4 fixed Euler
+  sub-steps err 7.4e-5 rad max, the two Heun segments 4.8e-6 rad.
 
 Coulomb friction is the smooth ``tanh`` model (no stick phase): a true stick model
 of 8 coupled joints needs a complementarity solve per sub-step, and the smooth one
@@ -114,6 +120,11 @@ ZEROS_8 = (0.0,) * N_JOINTS
 VELOCITY_MATCH_RAD2_S2 = 1e-20
 #: Tolerance on q0 outside the joint limits, rad.
 LIMIT_TOLERANCE_RAD = 1e-9
+#: A Heun step is done without PyBullet's step (:meth:`DualArmPlant._free`) only this far
+#: inside the joint limits (rad; covers the URDF's decimal limits) ...
+FREE_LIMIT_MARGIN_RAD = 1e-6
+#: ... and below this speed (rad/s): PyBullet clamps joint speeds at 100 rad/s.
+FREE_SPEED_LIMIT_RAD_S = 99.0
 
 
 @dataclass(frozen=True)
@@ -406,6 +417,12 @@ class DualArmPlant:
         #: External disturbances (host.disturbance), added to the drives' torque.
         self.disturbances: list[Disturbance] = []
         self._dynamics_now: tuple[Matrix, Vector] | None = None  # M, h at the state: prepare_step
+        self._touches_world = self.model.touches_world
+        limits_rad = [joint_limits_rad(j) for j in range(N_JOINTS)]
+        self._free_lower_rad = [lower + FREE_LIMIT_MARGIN_RAD for lower, _ in limits_rad]
+        self._free_upper_rad = [upper - FREE_LIMIT_MARGIN_RAD for _, upper in limits_rad]
+        self._free_from_here = False
+        self._pybullet_at_state = True  # PyBullet's joints are where the plant is
         self._reset_world(np.array(neutral_pose_rad()), np.zeros(N_JOINTS))
 
     # ------------------------------------------------------------------ world
@@ -436,6 +453,7 @@ class DualArmPlant:
             p.resetJointState(
                 self.model.body_id, joint, float(q), float(qd), physicsClientId=self._client
             )
+        self._pybullet_at_state = True
         qdd = np.zeros(N_JOINTS) if qdd_rad_s2 is None else qdd_rad_s2
         self._commit(q_rad.copy(), qd_rad_s.copy(), qdd, self._time_s)
 
@@ -494,6 +512,7 @@ class DualArmPlant:
         h = self.config.substep_s
         mass, bias = self._dynamics_at_start()
         qdd = _solve(mass + self._rotor_matrix_kgm2, torque - bias)
+        self._sync_pybullet()
         self._pybullet_step(h, torque - self._reflected_kgm2 * qdd)
         q, qd = self._read_joints()
         self._commit(q, qd, (qd - self._qd) / h, self._time_s + h)
@@ -533,8 +552,8 @@ class DualArmPlant:
     def rewind(self, snapshot: PlantSnapshot) -> None:
         """Put the plant back at ``snapshot`` (taken since the last reset or payload change):
         PyBullet's joints and everything the next step starts from, bit for bit."""
-        self._set_joints(snapshot.q_rad, snapshot.qd_rad_s)
         self._commit(snapshot.q_rad, snapshot.qd_rad_s, snapshot.qdd_rad_s2, snapshot.time_s)
+        self._pybullet_at_state = False  # set when PyBullet steps next
         self._state, self._dynamics_now = snapshot.state, snapshot.dynamics
 
     def _dynamics_at_start(self) -> tuple[Matrix, Vector]:
@@ -548,17 +567,47 @@ class DualArmPlant:
         v_pred = v0 + h * a0
         mass1, bias1 = self._dynamics((q0 + h * v0).tolist(), v_pred.tolist())
         a_half = 0.25 * (a0 + self._acceleration(mass1, bias1, torque, v_pred))
-        # PyBullet steps v ← v + h·a, q ← q + h·v. Driven at a_mean/2 it lands on Heun's
-        # position q0 + h·(v0 + v1)/2; the velocity is then set to Heun's v1 = v0 + h·a_mean.
-        self._pybullet_step(h, mass0 @ a_half + bias0)
-        q, qd_half = self._read_joints()
-        qd = v0 + (2.0 * h) * a_half
-        off = qd_half - (v0 + h * a_half)
-        if float(off @ off) <= VELOCITY_MATCH_RAD2_S2:
-            self._set_joints(q, qd)
-        else:  # a joint-limit constraint acted in the step: PyBullet's state stands
-            qd = qd_half
+        v_mid = v0 + h * a_half  # Heun: q1 = q0 + h·(v0 + v1)/2 = q0 + h·v_mid
+        q, qd = q0 + h * v_mid, v0 + (2.0 * h) * a_half
+        q_list, qd_list = q.tolist(), qd.tolist()
+        if self._free_from_here and self._free_at(q_list, qd_list):
+            self._pybullet_at_state = False  # PyBullet's joints follow when it steps next
+            self._commit(q, qd, (qd - v0) / h, stop_s, (q_list, qd_list, True))
+            return
+        # PyBullet steps: its joint-limit constraint and its contacts act
+        q, qd = self._pybullet_heun(h, mass0 @ a_half + bias0, v_mid, qd)
         self._commit(q, qd, (qd - v0) / h, stop_s)
+
+    def _free_at(self, q_list: list[float], qd_list: list[float]) -> bool:
+        """A state from which, and to which, a Heun step needs nothing of PyBullet's own step:
+        no world to touch, inside the joint limits (PyBullet's limit constraint acts only in
+        a step that would pass one), below PyBullet's speed clamp. Heun's mid-step speed
+        lies between the start's and the end's."""
+        if self._touches_world:
+            return False
+        speed = FREE_SPEED_LIMIT_RAD_S
+        return all(lower < q < upper and -speed < qd < speed for q, qd, lower, upper
+                   in zip(q_list, qd_list, self._free_lower_rad, self._free_upper_rad,
+                              strict=True))
+
+    def _pybullet_heun(self, h: float, applied_nm: Vector, v_mid: Vector,
+                       v1: Vector) -> tuple[Vector, Vector]:
+        """The Heun step done by PyBullet: driven at a_mean/2 its v ← v + h·a, q ← q + h·v
+        lands on Heun's position; its velocity is then set to Heun's, unless a joint-limit
+        constraint or a contact acted in the step (then PyBullet's state stands)."""
+        self._sync_pybullet()
+        self._pybullet_step(h, applied_nm)
+        q, qd_half = self._read_joints()
+        off = qd_half - v_mid
+        if float(off @ off) > VELOCITY_MATCH_RAD2_S2:
+            return q, qd_half  # PyBullet's joints are at its own state
+        self._set_joints(q, v1)
+        return q, v1
+
+    def _sync_pybullet(self) -> None:
+        """PyBullet's joints put where the plant is (they lag after free steps)."""
+        if not self._pybullet_at_state:
+            self._set_joints(self._q, self._qd)
 
     def _set_joints(self, q_rad: Vector, qd_rad_s: Vector) -> None:
         """PyBullet's joint positions and velocities set to ``q_rad``, ``qd_rad_s``."""
@@ -566,6 +615,7 @@ class DualArmPlant:
             self.model.body_id, self.model.joint_indices, q_rad.reshape(N_JOINTS, 1).tolist(),
             targetVelocities=qd_rad_s.reshape(N_JOINTS, 1).tolist(), physicsClientId=self._client,
         )
+        self._pybullet_at_state = True
 
     def _acceleration(self, mass: Matrix, bias: Vector, torque: Vector, qd: Vector) -> Vector:
         """q̈ = (M + D_r)⁻¹(τ + τ_friction(q̇) − h): the exact rotor-inertia solve."""
@@ -596,9 +646,16 @@ class DualArmPlant:
                                   physicsClientId=self._client)
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
-    def _commit(self, q: Vector, qd: Vector, qdd: Vector, time_s: float) -> None:
+    def _commit(self, q: Vector, qd: Vector, qdd: Vector, time_s: float,
+                known: tuple[list[float], list[float], bool] | None = None) -> None:
+        """The new state; ``known``: ``q`` and ``qd`` as lists and :meth:`_free_at` of them,
+        when the caller has them."""
         self._q, self._qd, self._qdd, self._time_s = q, qd, qdd, time_s
-        self._q_list, self._qd_list = q.tolist(), qd.tolist()
+        if known is None:
+            self._q_list, self._qd_list = q.tolist(), qd.tolist()
+            self._free_from_here = self._free_at(self._q_list, self._qd_list)
+        else:
+            self._q_list, self._qd_list, self._free_from_here = known
         self._state = None
         self._dynamics_now = None
 

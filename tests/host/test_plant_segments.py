@@ -90,3 +90,41 @@ def test_segments_at_the_arrival_err_less_than_the_fixed_grid() -> None:
                                LoopSetup(duration_s=0.3))
     assert errors["segments"] <= errors["grid"]
     assert errors["segments"] < 2e-5
+
+
+def _random_segments(plant: DualArmPlant, periods: int) -> np.ndarray:
+    """Two segments a period (cut 0.83 ms in) with random torques about gravity."""
+    plant.reset()
+    rng = np.random.default_rng(3)
+    rows = []
+    for k in range(periods):
+        torque = plant.gravity_torque_nm(plant.q_rad) + rng.normal(0.0, 3.0, N_JOINTS)
+        plant.advance_to((k + 0.83) * 1e-3, torque)
+        plant.advance_to((k + 1) * 1e-3, 0.5 * torque)
+        rows.append(np.concatenate([plant.q_rad, plant.qd_rad_s]))
+    return np.array(rows)
+
+
+def test_free_steps_match_pybullets_own_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Away from the limits Heun needs nothing of PyBullet's step: the plant's own update
+    and PyBullet's step give the same states to rounding (0.5 s, ~2.4 rad of motion)."""
+    with DualArmPlant(PlantConfig(payload_kg=(4.0, 4.0))) as plant:
+        free = _random_segments(plant, 500)
+        assert plant._free_from_here  # the run stayed away from the limits
+        monkeypatch.setattr(plant, "_free_at", lambda q, qd: False)
+        stepped = _random_segments(plant, 500)
+    assert np.abs(free - stepped).max() < 1e-12
+    assert np.abs(free[-1, :N_JOINTS] - NEUTRAL).max() > 0.1  # it did move
+
+
+def test_pybullet_follows_the_free_steps(plant: DualArmPlant) -> None:
+    """A fixed PyBullet step after free segments starts from where they ended."""
+    plant.reset()
+    torque = plant.gravity_torque_nm(plant.q_rad) + 1.0
+    for k in range(1, 51):
+        plant.advance_to(k * 1e-3, torque)
+    start_q, start_qd = plant.q_rad.copy(), plant.qd_rad_s.copy()
+    state = plant.step(torque)
+    assert np.abs(state.q_rad - start_q).max() < 1e-3  # one 0.25 ms step on, not a reset
+    assert np.abs(state.q_rad - (start_q + plant.config.substep_s * state.qd_rad_s)).max() < 1e-12
+    assert np.abs(start_qd).max() > 0.01
