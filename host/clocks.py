@@ -99,6 +99,9 @@ class Clock(Protocol):
     #: The uvcan spin budget of the host's waits (s; 0: block at once); target_options pass
     #: the target its own.
     bus_spin_s: ClassVar[float]
+    #: The host writes the last period's row while it waits for the replies (use_wait),
+    #: not as the period begins.
+    rows_written_while_waiting: ClassVar[bool]
 
     def target_options(self) -> list[str]:
         """Extra ``dualarm-hil target`` options this clock needs."""
@@ -157,6 +160,8 @@ class VirtualClock:
     # A given start time is kept: the same seed and start give the same bus-log stamps.
     keeps_given_start: ClassVar[bool] = True
     bus_spin_s: ClassVar[float] = LOCKSTEP_SPIN_S
+    # The target computes while the host waits: the row is off the reply-to-SYNC path.
+    rows_written_while_waiting: ClassVar[bool] = True
 
     def target_options(self) -> list[str]:
         return ["--sync-timeout-s", repr(VIRTUAL_TARGET_SYNC_TIMEOUT_S),
@@ -246,6 +251,8 @@ class WallClock:
     # Stamps are real times: the run starts now.
     keeps_given_start: ClassVar[bool] = False
     bus_spin_s: ClassVar[float] = WALL_SPIN_BUDGET_S  # the host's bus (see target_options)
+    # Written before t_k, while the host waits for its time (the reply's wait is measured).
+    rows_written_while_waiting: ClassVar[bool] = False
 
     @property
     def period_s(self) -> float:

@@ -580,7 +580,8 @@ class Host:
             self.loop_wall_s += time.perf_counter() - started
 
     def _run_tick(self) -> TickRecord:
-        self.write_period_row()  # the wall clock's (lock-step wrote it in use_wait)
+        if not self.clock.rows_written_while_waiting:
+            self.write_period_row()
         tick = self.integrity.tick = self.tick
         t_k = tick * self.period_s
         for action in self.faults.actions(tick, t_k):
