@@ -106,6 +106,12 @@ def _per_joint(name: str, value: float | Sequence[float] | Vector) -> Vector:
     return values
 
 
+def _clamp(value: Vector, limit: Vector) -> Vector:
+    """``np.clip(value, -limit, limit)``, bit for bit, without np.clip's ~2 µs of wrapper
+    (the host clamps twice a period)."""
+    return np.minimum(np.maximum(value, -limit), limit)
+
+
 def _checked(name: str, value: Vector) -> Vector:
     array = np.asarray(value, dtype=float)
     if array.shape != (N_JOINTS,) or not np.all(np.isfinite(array)):
@@ -162,7 +168,7 @@ class IdealCurrentDrive:
         """:meth:`step` without the checks (see :meth:`Drive.advance`)."""
         current_a = command
         self._saturated = np.abs(current_a) > self.current_limit_a
-        self._current_a = np.clip(current_a, -self.current_limit_a, self.current_limit_a)
+        self._current_a = _clamp(current_a, self.current_limit_a)
         return JOINT_TORQUE_PER_A * self._current_a
 
 
@@ -267,7 +273,7 @@ class PwmVoltageDrive:
             current_a = steady_a + (self._current_a - steady_a) * decay
         limit = self.current_limit_a
         self._saturated = (np.abs(duty) > 1.0) | (np.abs(current_a) > limit)
-        self._current_a = np.clip(current_a, -limit, limit)
+        self._current_a = _clamp(current_a, limit)
         return JOINT_TORQUE_PER_A * self._current_a
 
 

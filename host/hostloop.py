@@ -258,6 +258,7 @@ class Host:
         self._paused = False
         self._reentry: _Reentry | None = None
         self._next_sample: tuple[float, Reference] | None = None  # see use_wait
+        self._next_frames: _TickFrames | None = None  # see use_wait
         self._rearm_tick: int | None = None
         self._missing_in_streak = False
         self._idle_state: TargetState | None = None
@@ -395,10 +396,10 @@ class Host:
         if self._wants_rearm(tick):
             self._rearm_tick = tick
             self._queue_down(self._arm_frame(ArmCommand.ARM, self.recovery.reset_adaptation), t_k)
-        frames = [codec.encode_sensor(tick, counts.tolist()),
-                  *codec.encode_references(tick, ref.q_rad.tolist(), ref.qd_rad_s.tolist(),
-                                           ref.qdd_rad_s2.tolist()),
-                  codec.encode_sync(tick)]
+        ready, self._next_frames = self._next_frames, None
+        if ready is None or ready.tick != tick or ready.ref is not ref:  # e.g. a re-entry blend
+            ready = _TickFrames.encode(tick, ref)
+        frames = [codec.encode_sensor(tick, counts.tolist()), *ready.frames]
         ends_s = self.clock.host_frame_ends_s(self.faults.babblers(t_k), t_k)
         for encoded, end_s in zip(frames, ends_s, strict=True):
             self._queue_down(encoded, t_k + end_s)
@@ -422,8 +423,10 @@ class Host:
         if not self.watchdog.tripped:
             self._speculate(model)
             self.plant.prepare_step()  # M and h where the next segment starts, if it is kept
-        next_t_s = (self.tick + 1) * self.period_s
+        next_tick = self.tick + 1
+        next_t_s = next_tick * self.period_s
         self._next_sample = (next_t_s, self.trajectory.sample(next_t_s))
+        self._next_frames = _TickFrames.encode(next_tick, self._next_sample[1])
         if self.telemetry is not None:
             self.telemetry.flush_if_due(WAIT_FLUSH_HEADROOM_ROWS)
         if self.bus_log is not None:
@@ -622,17 +625,21 @@ class Host:
             return
         self._host_lost_streak = 0
         self._missing_in_streak = (record.missing or self._missing_in_streak) and applied == 0
-        cause = "missing commands" if self._missing_in_streak else "late commands"
-        if not self.watchdog.started:
-            cause = "no command since start"
-        if not self.target_alive():
-            cause = "target process died"
-        elif self._paused:
-            cause = "target stalled"
-        elif self._idle_state is not None:
-            cause = f"target {self._idle_state.name.lower()}"
+        cause = "" if applied > 0 else self._cause_of_no_command()
         if self.watchdog.period(tick, applied > 0, cause):
             self.enter_safe_state(tick, self.watchdog.cause)
+
+    def _cause_of_no_command(self) -> str:
+        """Why a period had no command (the watchdog's cause, if it trips now)."""
+        if not self.target_alive():
+            return "target process died"
+        if self._paused:
+            return "target stalled"
+        if self._idle_state is not None:
+            return f"target {self._idle_state.name.lower()}"
+        if not self.watchdog.started:
+            return "no command since start"
+        return "missing commands" if self._missing_in_streak else "late commands"
 
     def enter_safe_state(self, tick: int, cause: str) -> None:
         """Drives off, brakes on, target disarmed, cause recorded."""
@@ -764,6 +771,22 @@ class Host:
         return np.asarray(
             self.resolvers.counts_to_joint_rad(counts - previous), dtype=float
         ) / self.period_s
+
+
+@dataclass(frozen=True)
+class _TickFrames:
+    """REFERENCE_A, REFERENCE_B and SYNC of a tick, encoded from ``ref`` (lock-step: in the
+    wait before the tick, off the reply-to-SYNC path)."""
+
+    tick: int
+    ref: Reference
+    frames: tuple[codec.Encoded, ...]
+
+    @classmethod
+    def encode(cls, tick: int, ref: Reference) -> _TickFrames:
+        references = codec.encode_references(tick, ref.q_rad.tolist(), ref.qd_rad_s.tolist(),
+                                             ref.qdd_rad_s2.tolist())
+        return cls(tick, ref, (*references, codec.encode_sync(tick)))
 
 
 def _decoded_reply(msg: can.Message) -> codec.Frame | None:
