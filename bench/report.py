@@ -207,6 +207,10 @@ def goal_rows(results: Mapping[str, Any]) -> list[Row]:
             ("lock-step wall time per tick, median of runs (µs)",
              fmt(lock["tick_us_median"]), "<= 250", verdict(lock["tick_us_median"], 250.0,
                                                             False)),
+            ("lock-step per-tick times p50 / p99, median of runs (µs)",
+             f"{fmt(lock.get('tick_us_p50_median', math.nan))} / "
+             f"{fmt(lock.get('tick_us_p99_median', math.nan))}", "",
+             "the row above is their mean (1 / RTF)"),
             ("lock-step real-time factor (loop)", fmt(lock["rtf_median"]), ">= 4",
              verdict(lock["rtf_median"], 4.0, True)),
             ("lock-step per-tick cost / floor", fmt(lock["cost_over_floor"]), "<= 1.5",
