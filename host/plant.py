@@ -120,7 +120,7 @@ ZEROS_8 = (0.0,) * N_JOINTS
 VELOCITY_MATCH_RAD2_S2 = 1e-20
 #: Tolerance on q0 outside the joint limits, rad.
 LIMIT_TOLERANCE_RAD = 1e-9
-#: A Heun step is done without PyBullet's step (:meth:`DualArmPlant._free`) only this far
+#: A Heun step is done without PyBullet's step (:meth:`DualArmPlant._free_at`) only this far
 #: inside the joint limits (rad; covers the URDF's decimal limits) ...
 FREE_LIMIT_MARGIN_RAD = 1e-6
 #: ... and below this speed (rad/s): PyBullet clamps joint speeds at 100 rad/s.
@@ -551,7 +551,8 @@ class DualArmPlant:
 
     def rewind(self, snapshot: PlantSnapshot) -> None:
         """Put the plant back at ``snapshot`` (taken since the last reset or payload change):
-        PyBullet's joints and everything the next step starts from, bit for bit."""
+        everything the next step starts from, bit for bit (PyBullet's joints are set when
+        PyBullet steps next)."""
         self._commit(snapshot.q_rad, snapshot.qd_rad_s, snapshot.qdd_rad_s2, snapshot.time_s)
         self._pybullet_at_state = False  # set when PyBullet steps next
         self._state, self._dynamics_now = snapshot.state, snapshot.dynamics

@@ -128,3 +128,21 @@ def test_pybullet_follows_the_free_steps(plant: DualArmPlant) -> None:
     assert np.abs(state.q_rad - start_q).max() < 1e-3  # one 0.25 ms step on, not a reset
     assert np.abs(state.q_rad - (start_q + plant.config.substep_s * state.qd_rad_s)).max() < 1e-12
     assert np.abs(start_qd).max() > 0.01
+
+
+def test_a_rewound_plant_steps_pybullet_from_the_snapshot(plant: DualArmPlant) -> None:
+    """After a rewind PyBullet's joints are set back before it steps, even when a PyBullet
+    step came after the snapshot (speculation rewinds in the host loop)."""
+    def segments_then_step(detour: bool) -> np.ndarray:
+        plant.reset()
+        torque = plant.gravity_torque_nm(plant.q_rad) + 2.0
+        for k in range(1, 21):
+            plant.advance_to(k * 1e-3, torque)
+        if detour:
+            snapshot = plant.snapshot()
+            plant.advance_to(plant.time_s + 1e-3, -torque)
+            plant.step(-torque)  # PyBullet's own step, last: its joints are where it ended
+            plant.rewind(snapshot)
+        return plant.step(torque).q_rad.copy()
+
+    assert np.array_equal(segments_then_step(True), segments_then_step(False))
