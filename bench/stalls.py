@@ -11,8 +11,8 @@ A process that blocks between periods pays the other price: a sleeper (blocks 0.
 0.3 ms, in a loop) records how late each ``time.sleep`` returns.
 
 On the development VMs a lone spinner sees no gap of 2.5 ms (at most ~1-2 ms), two see gaps
-of 2-9 ms about once a second each, with steal time accounting for them; a lone sleeper wakes
-~90 µs late at the median and up to 1.5-3.2 ms late in 10 s. A target that stalls 3 ms misses 3
+of 2-10 ms about once a second each, with steal time accounting for them; a lone sleeper wakes
+~90-100 µs late at the median and up to 1.5-6.5 ms late in 10 s. A target that stalls 3 ms misses 3
 periods at 1 kHz, which is all the scenario's watchdog allows, whether it spins or sleeps.
 
 Run as ``python -m bench.stalls --spin|--wake SECONDS``: one spinner or sleeper ("spinning" on

@@ -257,8 +257,7 @@ class Host:
         self._last_counts: NDArray[np.int64] | None = None
         self._paused = False
         self._reentry: _Reentry | None = None
-        self._next_sample: tuple[float, Reference] | None = None  # see use_wait
-        self._next_frames: _TickFrames | None = None  # see use_wait
+        self._next_tick: _TickFrames | None = None  # the next tick's sample, see use_wait
         self._rearm_tick: int | None = None
         self._missing_in_streak = False
         self._idle_state: TargetState | None = None
@@ -396,9 +395,9 @@ class Host:
         if self._wants_rearm(tick):
             self._rearm_tick = tick
             self._queue_down(self._arm_frame(ArmCommand.ARM, self.recovery.reset_adaptation), t_k)
-        ready, self._next_frames = self._next_frames, None
+        ready, self._next_tick = self._next_tick, None
         if ready is None or ready.tick != tick or ready.ref is not ref:  # e.g. a re-entry blend
-            ready = _TickFrames.encode(tick, ref)
+            ready = _TickFrames.encode(tick, t_k, ref)
         frames = [codec.encode_sensor(tick, counts.tolist()), *ready.frames]
         ends_s = self.clock.host_frame_ends_s(self.faults.babblers(t_k), t_k)
         for encoded, end_s in zip(frames, ends_s, strict=True):
@@ -425,8 +424,7 @@ class Host:
             self.plant.prepare_step()  # M and h where the next segment starts, if it is kept
         next_tick = self.tick + 1
         next_t_s = next_tick * self.period_s
-        self._next_sample = (next_t_s, self.trajectory.sample(next_t_s))
-        self._next_frames = _TickFrames.encode(next_tick, self._next_sample[1])
+        self._next_tick = _TickFrames.encode(next_tick, next_t_s, self.trajectory.sample(next_t_s))
         if self.telemetry is not None:
             self.telemetry.flush_if_due(WAIT_FLUSH_HEADROOM_ROWS)
         if self.bus_log is not None:
@@ -689,8 +687,8 @@ class Host:
 
     def _reference(self, t_s: float) -> Reference:
         """The trajectory's reference, blended from the brake position after a recovery."""
-        ready, self._next_sample = self._next_sample, None
-        ref = ready[1] if ready is not None and ready[0] == t_s else self.trajectory.sample(t_s)
+        ready = self._next_tick  # taken with its frames by _queue_tick_frames
+        ref = ready.ref if ready is not None and ready.t_s == t_s else self.trajectory.sample(t_s)
         if self._reentry is None:
             return ref
         if self.watchdog.tripped:
@@ -775,18 +773,20 @@ class Host:
 
 @dataclass(frozen=True)
 class _TickFrames:
-    """REFERENCE_A, REFERENCE_B and SYNC of a tick, encoded from ``ref`` (lock-step: in the
-    wait before the tick, off the reply-to-SYNC path)."""
+    """A tick's reference ``ref`` (the trajectory at ``t_s``) and its REFERENCE_A,
+    REFERENCE_B and SYNC frames (lock-step: prepared in the wait before the tick, off the
+    reply-to-SYNC path)."""
 
     tick: int
+    t_s: float
     ref: Reference
     frames: tuple[codec.Encoded, ...]
 
     @classmethod
-    def encode(cls, tick: int, ref: Reference) -> _TickFrames:
+    def encode(cls, tick: int, t_s: float, ref: Reference) -> _TickFrames:
         references = codec.encode_references(tick, ref.q_rad.tolist(), ref.qd_rad_s.tolist(),
                                              ref.qdd_rad_s2.tolist())
-        return cls(tick, ref, (*references, codec.encode_sync(tick)))
+        return cls(tick, t_s, ref, (*references, codec.encode_sync(tick)))
 
 
 def _decoded_reply(msg: can.Message) -> codec.Frame | None:
