@@ -74,17 +74,51 @@ class _Interrupted(Exception):
     """SIGTERM (or SIGINT) arrived during the run."""
 
 
-@contextlib.contextmanager
-def _stop_on_signals() -> Iterator[None]:
-    """Turn SIGTERM and SIGINT into an exception, so everything is flushed on the way out."""
-    def raise_interrupt(signum: int, frame: FrameType | None) -> None:
+class _StopSignals:
+    """SIGTERM and SIGINT turned into :class:`_Interrupted`, so everything is flushed on the
+    way out. Inside :meth:`between_ticks` the first one waits for the tick under way to end
+    (:meth:`raise_if_pending`): a tick cut in half would count in the summary without its
+    telemetry row. A second one while a tick is under way raises at once."""
+
+    def __init__(self) -> None:
+        self._deferring = False
+        self._pending: str | None = None
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        name = signal.Signals(signum).name
+        if self._deferring and self._pending is None:
+            self._pending = name
+            return
+        self._raise(name)
+
+    @staticmethod
+    def _raise(name: str) -> None:
         for sig in (signal.SIGTERM, signal.SIGINT):  # a second one must not cut the clean-up
             signal.signal(sig, signal.SIG_IGN)
-        raise _Interrupted(signal.Signals(signum).name)
+        raise _Interrupted(name)
 
-    previous = {s: signal.signal(s, raise_interrupt) for s in (signal.SIGTERM, signal.SIGINT)}
+    @contextlib.contextmanager
+    def between_ticks(self) -> Iterator[None]:
+        """Signals arriving in here are taken when the tick under way has ended."""
+        self._deferring = True
+        try:
+            yield
+        finally:
+            self._deferring = False
+
+    def raise_if_pending(self) -> None:
+        """A signal that arrived during the last tick, raised now."""
+        if self._pending is not None:
+            self._raise(self._pending)
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[_StopSignals]:
+    """SIGTERM and SIGINT handled by a :class:`_StopSignals` while in here."""
+    signals = _StopSignals()
+    previous = {s: signal.signal(s, signals._handle) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
-        yield
+        yield signals
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -312,7 +346,7 @@ def _run_on_channel(config: RunConfig, spec: BusSpec, timing: LinkTiming, out: P
         auth_key = new_key()  # in memory and the target's stdin only
     exit_code, reason, complete = EXIT_OK, "completed", False
     try:
-        with _stop_on_signals():
+        with _stop_on_signals() as signals:
             try:
                 bus = open_bus(spec)
             except (can.CanError, OSError, ValueError) as error:
@@ -334,7 +368,7 @@ def _run_on_channel(config: RunConfig, spec: BusSpec, timing: LinkTiming, out: P
                                f"`dualarm-hil target --bus {spec.to_text()}`)", err=True)
                 host.arm_target(timeout_s=config.start_timeout_s)
                 clock.warm_up(host)
-                exit_code, reason, complete = _loop(config, host, progress, run_dir)
+                exit_code, reason, complete = _loop(config, host, progress, run_dir, signals)
             finally:
                 if host is not None:
                     host.disarm_target()
@@ -420,9 +454,11 @@ def _log_mb(run_dir: Path) -> float:
     return sum(entry.stat().st_size for entry in os.scandir(run_dir) if entry.is_file()) / 1e6
 
 
-def _loop(config: RunConfig, host: Host, progress: bool,
-          run_dir: Path | None = None) -> tuple[int, str, bool]:
-    """Tick until the end; stop early at the safe state unless recovery is on."""
+def _loop(config: RunConfig, host: Host, progress: bool, run_dir: Path | None = None,
+          signals: _StopSignals | None = None) -> tuple[int, str, bool]:
+    """Tick until the end; stop early at the safe state unless recovery is on, or at a
+    signal once the tick under way has ended."""
+    signals = signals if signals is not None else _StopSignals()
     ticks = config.ticks
     if config.realtime_priority:
         from dualarm_hil.common.scheduling import apply_scheduling
@@ -435,9 +471,11 @@ def _loop(config: RunConfig, host: Host, progress: bool,
         sim_s = host.tick * config.period_s
         return f"t = {sim_s:.2f} s, RTF {sim_s / max(time.perf_counter() - started, 1e-9):.2f}"
 
-    with _progress(ticks, progress, status) as bar, host.clock.pacing():
+    with (_progress(ticks, progress, status) as bar, host.clock.pacing(),
+          signals.between_ticks()):
         for tick in range(ticks):
             host.run_tick()
+            signals.raise_if_pending()
             if bar is not None and tick % 100 == 99:
                 bar.update(100, tick)
             if host.in_safe_state and not config.recover:
