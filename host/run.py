@@ -368,7 +368,7 @@ def _run_on_channel(config: RunConfig, spec: BusSpec, timing: LinkTiming, out: P
                                f"`dualarm-hil target --bus {spec.to_text()}`)", err=True)
                 host.arm_target(timeout_s=config.start_timeout_s)
                 clock.warm_up(host)
-                exit_code, reason, complete = _loop(config, host, progress, run_dir, signals)
+                exit_code, reason, complete = _loop(config, host, progress, signals, run_dir)
             finally:
                 if host is not None:
                     host.disarm_target()
@@ -454,11 +454,10 @@ def _log_mb(run_dir: Path) -> float:
     return sum(entry.stat().st_size for entry in os.scandir(run_dir) if entry.is_file()) / 1e6
 
 
-def _loop(config: RunConfig, host: Host, progress: bool, run_dir: Path | None = None,
-          signals: _StopSignals | None = None) -> tuple[int, str, bool]:
+def _loop(config: RunConfig, host: Host, progress: bool, signals: _StopSignals,
+          run_dir: Path | None = None) -> tuple[int, str, bool]:
     """Tick until the end; stop early at the safe state unless recovery is on, or at a
     signal once the tick under way has ended."""
-    signals = signals if signals is not None else _StopSignals()
     ticks = config.ticks
     if config.realtime_priority:
         from dualarm_hil.common.scheduling import apply_scheduling

@@ -56,7 +56,7 @@ def test_a_signal_mid_tick_stops_the_run_after_that_tick(sig: signal.Signals) ->
     host = _SignallingHost(at_tick=3, signals=(sig,))
     with (_handlers_restored(), pytest.raises(_Interrupted, match=sig.name),
           _stop_on_signals() as signals):
-        _loop(_config(10), host, False, None, signals)  # type: ignore[arg-type]
+        _loop(_config(10), host, False, signals)  # type: ignore[arg-type]
     assert host.tick == host.rows == 3
 
 
@@ -64,7 +64,7 @@ def test_a_second_signal_mid_tick_stops_at_once() -> None:
     host = _SignallingHost(at_tick=2, signals=(signal.SIGINT, signal.SIGINT))
     with (_handlers_restored(), pytest.raises(_Interrupted, match="SIGINT"),
           _stop_on_signals() as signals):
-        _loop(_config(10), host, False, None, signals)  # type: ignore[arg-type]
+        _loop(_config(10), host, False, signals)  # type: ignore[arg-type]
     assert (host.tick, host.rows) == (2, 1)
 
 
