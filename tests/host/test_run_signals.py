@@ -7,7 +7,6 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-from collections.abc import Iterator
 from types import SimpleNamespace
 from typing import Any
 
@@ -41,35 +40,22 @@ def _config(ticks: int) -> Any:
                            recover=False)
 
 
-@contextlib.contextmanager
-def _handlers_restored() -> Iterator[None]:
-    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in saved.items():
-            signal.signal(sig, handler)
-
-
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_mid_tick_stops_the_run_after_that_tick(sig: signal.Signals) -> None:
     host = _SignallingHost(at_tick=3, signals=(sig,))
-    with (_handlers_restored(), pytest.raises(_Interrupted, match=sig.name),
-          _stop_on_signals() as signals):
+    with pytest.raises(_Interrupted, match=sig.name), _stop_on_signals() as signals:
         _loop(_config(10), host, False, signals)  # type: ignore[arg-type]
     assert host.tick == host.rows == 3
 
 
 def test_a_second_signal_mid_tick_stops_at_once() -> None:
     host = _SignallingHost(at_tick=2, signals=(signal.SIGINT, signal.SIGINT))
-    with (_handlers_restored(), pytest.raises(_Interrupted, match="SIGINT"),
-          _stop_on_signals() as signals):
+    with pytest.raises(_Interrupted, match="SIGINT"), _stop_on_signals() as signals:
         _loop(_config(10), host, False, signals)  # type: ignore[arg-type]
     assert (host.tick, host.rows) == (2, 1)
 
 
 def test_outside_the_tick_loop_a_signal_stops_at_once() -> None:
-    with (_handlers_restored(), pytest.raises(_Interrupted, match="SIGTERM"),
-          _stop_on_signals()):
+    with pytest.raises(_Interrupted, match="SIGTERM"), _stop_on_signals():
         os.kill(os.getpid(), signal.SIGTERM)
         raise AssertionError("not interrupted")
